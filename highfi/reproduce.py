@@ -52,16 +52,23 @@ def _scenarios(soil: str) -> dict[str, Scenario]:
 
 
 def _events(t: np.ndarray, vz: np.ndarray, lag_s: float) -> tuple[float, float]:
-    """Times (s) of the two axle events: the largest |v| of the record, and the largest
-    |v| between 0.5 and 1.5 expected lags before or after it."""
-    env = np.abs(vz)
-    t1 = t[np.argmax(env)]
-    best = (-1.0, t1)
-    for sign in (-1, 1):
-        w = (sign * (t - t1) > 0.5 * lag_s) & (sign * (t - t1) < 1.5 * lag_s)
-        if w.any() and env[w].max() > best[0]:
-            best = (env[w].max(), t[w][np.argmax(env[w])])
-    return float(min(t1, best[1])), float(max(t1, best[1]))
+    """Times (s) of the front and rear axle events of a velocity record.
+
+    Each axle gives a group of peaks (hump entry, exit, ringing), and which peak of a group
+    is the largest can change from one axle to the other, so single peaks are not compared.
+    The lag is the largest local maximum of the autocorrelation of the energy envelope
+    (v^2 summed over 0.1 s) between 0.5 and 1.5 expected lags (wheelbase / speed); the front event is
+    where the envelope pair e(t) + e(t + lag) is largest."""
+    dt = float(t[1] - t[0])
+    e = np.convolve(vz**2, np.ones(max(1, int(round(0.1 / dt)))), mode="same")
+    k = np.arange(max(1, int(0.5 * lag_s / dt)), min(len(e) - 1, int(1.5 * lag_s / dt)) + 1)
+    corr = np.array([np.dot(e[:-j], e[j:]) for j in k])
+    # the largest local maximum: the autocorrelation falls from its peak at zero lag
+    # through the window's lower end, which is no event spacing
+    peak = np.flatnonzero((corr[1:-1] > corr[:-2]) & (corr[1:-1] >= corr[2:])) + 1
+    j = int(k[peak[np.argmax(corr[peak])]] if peak.size else k[np.argmax(corr)])
+    i = int(np.argmax(e[:-j] + e[j:]))
+    return float(t[i]), float(t[i + j])
 
 
 def reproduce(out_dir: str | Path, soil: str = "ducarne2017",
@@ -172,7 +179,8 @@ def _findings(res: dict, lag_s: float, peak_8m: float) -> list[Finding]:
                            f"kt x5 / x1 at 30 km/h: {k30:.2f}; speed effect 60/30: x1 {s1:.2f},"
                            f" x5 {s5:.2f}", k30 > 1 and s5 > s1))
     out.append(Finding("front and rear axle events about 0.6 s apart at 30 km/h",
-                       f"{lag_s:.2f} s between the two largest vertical velocity events at 8 m",
+                       f"{lag_s:.2f} s between the front and rear axle events at 8 m"
+                       " (envelope correlation)",
                        abs(lag_s - 0.6) < 0.06))
     out.append(Finding("free-field velocity at 8 m of the order of 1e-4 m/s (Figs. 8-9)",
                        f"peak {peak_8m:.2e} m/s", 2e-5 <= peak_8m <= 5e-4))

@@ -25,3 +25,22 @@ def test_reproduce_writes_everything(green_data_dir, monkeypatch, tmp_path):
     text = doc.read_text()
     assert "repro/fig10_shapes.png" in text and "NOTES HERE" in text
     assert text.count("| yes |") + text.count("| **no** |") == 12
+
+
+def test_axle_events_found_when_peak_order_differs():
+    """Two groups of peaks 0.6 s apart whose largest peaks sit at different places in the
+    group (entry for one axle, exit for the other): the lag is still 0.6 s."""
+    import numpy as np
+
+    from highfi.reproduce import _events
+
+    t = np.arange(0.0, 4.0, 0.002)
+
+    def burst(t0, a_entry, a_exit):
+        return sum(a * np.exp(-(((t - t0 - d) / 0.03) ** 2)) * np.sin(2 * np.pi * 12 * (t - t0))
+                   for a, d in ((a_entry, 0.0), (a_exit, 0.2)))
+
+    v = burst(1.4, 1.0, 1.3) + burst(2.0, 1.4, 0.9)
+    t_f, t_r = _events(t, v, 0.6)
+    assert abs((t_r - t_f) - 0.6) < 0.01
+    assert 1.3 < t_f < 1.7
