@@ -27,11 +27,13 @@ class Parser(argparse.ArgumentParser):
 
 
 def run_command(prog: str, args: argparse.Namespace) -> int:
-    """Call ``args.func(args)``; bad input (InputError/ValueError) gives status 2 and a
-    one-line message, Ctrl-C status 130, a closed output pipe (``| head``) status 0."""
+    """Call ``args.func(args)``; bad input (InputError, or a file that cannot be opened)
+    gives status 2 and a one-line message, Ctrl-C status 130, a closed output pipe
+    (``| head``) status 0. Anything else is a bug and keeps its traceback: a plain
+    ValueError from deep inside numpy is not the user's fault and must not look like it."""
     try:
         return int(args.func(args) or 0)
-    except (InputError, ValueError) as exc:
+    except (InputError, FileNotFoundError, IsADirectoryError, PermissionError) as exc:
         print(f"{prog} {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -57,8 +57,8 @@ def _events(t: np.ndarray, vz: np.ndarray, lag_s: float) -> tuple[float, float]:
     Each axle gives a group of peaks (hump entry, exit, ringing), and which peak of a group
     is the largest can change from one axle to the other, so single peaks are not compared.
     The lag is the largest local maximum of the autocorrelation of the energy envelope
-    (v^2 summed over 0.1 s) between 0.5 and 1.5 expected lags (wheelbase / speed); the front event is
-    where the envelope pair e(t) + e(t + lag) is largest."""
+    (v^2 summed over 0.1 s) between 0.5 and 1.5 expected lags (wheelbase / speed); the
+    front event is where the envelope pair e(t) + e(t + lag) is largest."""
     dt = float(t[1] - t[0])
     e = np.convolve(vz**2, np.ones(max(1, int(round(0.1 / dt)))), mode="same")
     k = np.arange(max(1, int(0.5 * lag_s / dt)), min(len(e) - 1, int(1.5 * lag_s / dt)) + 1)
