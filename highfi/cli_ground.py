@@ -41,19 +41,19 @@ def resolve_soil(name: str):
 
 
 def run_green(args: argparse.Namespace) -> int:
-    from highfi.green import PRODUCTION_GREEN, TEST_GREEN, compute_green_function, save_green
+    from highfi.green import TEST_GREEN, compute_green_function, production_green, save_green
     from highfi.mesh import estimate_memory
     from highfi.pipeline import green_path
 
     soil = resolve_soil(args.soil)
-    spec = {"production": PRODUCTION_GREEN, "test": TEST_GREEN}[args.spec]
+    spec = production_green(soil) if args.spec == "production" else TEST_GREEN
     if args.duration_s is not None:
         spec = replace(spec, duration_s=check_range("--duration-s", args.duration_s, 0.1, 20,
                                                     "s"))
     out = Path(args.out) if args.out else green_path(soil.id)
     limit = check_range("--max-memory-gb", args.max_memory_gb, 0.1, 1e4, "GB") * 2**30
     est = estimate_memory(soil, spec.quarter_mesh)
-    print(f"soil {soil.id}: quarter model {est}", file=sys.stderr)
+    print(f"soil {soil.id}: h = {spec.mesh.h_m:.4g} m, quarter model {est}", file=sys.stderr)
     print(f"{spec.n_steps} Newmark steps of {spec.dt_s:g} s; receivers "
           f"{spec.distances_m[0]:g}-{spec.distances_m[-1]:g} m; path |x| <= "
           f"{spec.path_half_length_m:g} m", file=sys.stderr)
@@ -89,11 +89,12 @@ def run_verify_lamb(args: argparse.Namespace) -> int:
 
 
 def run_verify_superposition(args: argparse.Namespace) -> int:
-    from highfi.green import PRODUCTION_GREEN, TEST_GREEN
+    from highfi.green import TEST_GREEN, production_green
     from highfi.verify import superposition_check
 
-    spec = {"production": PRODUCTION_GREEN, "test": TEST_GREEN}[args.spec]
-    res = superposition_check(resolve_soil(args.soil), spec,
+    soil = resolve_soil(args.soil)
+    spec = production_green(soil) if args.spec == "production" else TEST_GREEN
+    res = superposition_check(soil, spec,
                               progress=_tqdm_progress("direct FE run"))
     if args.json:
         print(json.dumps(res, indent=2))

@@ -50,7 +50,14 @@ from scipy import fft as sfft
 
 from highfi import __version__
 from highfi.errors import InputError, check_range
-from highfi.mesh import PRODUCTION_SPEC, TEST_SPEC, MeshSpec, build_mesh, estimate_memory
+from highfi.mesh import (
+    PRODUCTION_SPEC,
+    TEST_SPEC,
+    MeshSpec,
+    build_mesh,
+    estimate_memory,
+    horizontal_spacing,
+)
 from highfi.soil import Soil, soil_from_dict, to_toml
 
 GREEN_FORMAT_VERSION = 1
@@ -101,6 +108,23 @@ class GreenSpec:
 #: Production spec of the seed's soil: h = 0.5 m (f_max 30 Hz at 7 points per shortest shear
 #: wavelength), path |x| <= 12 m, dt = 2 ms, impulse response recorded for 1.5 s.
 PRODUCTION_GREEN = GreenSpec()
+
+#: Elements per shortest shear wavelength at 30 Hz that :func:`production_green` asks of the
+#: horizontal spacing (N = 7.07 for ducarne2017 at h = 1/2 m; Bloch phase-speed error of
+#: about -2 % in the worst direction at N = 7, docs/ground.md).
+PRODUCTION_MIN_ELEMENTS_PER_WAVELENGTH = 7.0
+
+
+def production_green(soil: Soil) -> GreenSpec:
+    """:data:`PRODUCTION_GREEN` with the horizontal element size of ``soil``: the largest
+    divisor of 1 m giving at least :data:`PRODUCTION_MIN_ELEMENTS_PER_WAVELENGTH` elements
+    per shortest shear wavelength at the spec's f_max (h = 1/2 m for ducarne2017, whose
+    softest layer has c_S = 106 m/s; h = 1/3 m for a 95 m/s top layer)."""
+    rule = replace(PRODUCTION_SPEC, h_m=None,
+                   points_per_wavelength=PRODUCTION_MIN_ELEMENTS_PER_WAVELENGTH)
+    h = horizontal_spacing(soil, rule)
+    return replace(PRODUCTION_GREEN, mesh=replace(PRODUCTION_GREEN.mesh, h_m=h))
+
 
 #: Small spec for tests (seconds).
 TEST_GREEN = GreenSpec(mesh=TEST_SPEC, dt_s=0.005, duration_s=1.0, distances_m=(2.0, 3.0, 4.0),

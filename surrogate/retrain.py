@@ -85,9 +85,10 @@ def stage_soil(ctx: RetrainContext) -> dict:
 
 
 def _compute_green(soil, out_dir: Path, progress: bool) -> None:
-    """The Green's functions of ``soil`` (production spec) into ``out_dir/green.npz``
+    """The Green's functions of ``soil`` (production spec, element size by the soil's
+    rule: :func:`highfi.green.production_green`) into ``out_dir/green.npz``
     (+ manifest.json), the file ``highfi.pipeline.run`` reads for this soil id."""
-    from highfi.green import compute_green_function, save_green
+    from highfi.green import compute_green_function, production_green, save_green
 
     bar = None
     cb = None
@@ -100,7 +101,7 @@ def _compute_green(soil, out_dir: Path, progress: bool) -> None:
             bar.total = total
             bar.update(n - bar.n)
     try:
-        gf = compute_green_function(soil, progress=cb)
+        gf = compute_green_function(soil, production_green(soil), progress=cb)
     finally:
         if bar is not None:
             bar.close()

@@ -128,3 +128,23 @@ def test_bad_green_files_are_refused(tmp_path, test_green):
     np.savez(pickled, velocity=np.array([object()], dtype=object))
     with pytest.raises(InputError, match="not a valid"):
         load_green(pickled)
+
+
+def test_production_spec_follows_the_soil():
+    """The production element size is the coarsest divisor of 1 m with >= 7 elements per
+    shortest shear wavelength at 30 Hz: 1/2 m for the seed's soil (106 m/s), 1/3 m for a
+    95 m/s top layer (1/2 m would give 6.3)."""
+    from dataclasses import replace
+
+    from highfi.green import PRODUCTION_GREEN, production_green
+    from highfi.soil import DUCARNE2017
+
+    assert production_green(DUCARNE2017) == PRODUCTION_GREEN
+    top = DUCARNE2017.layers[0]
+    e95 = 2 * (1 + top.poisson_ratio) * top.density_kg_m3 * 95.0**2
+    soft = replace(DUCARNE2017, layers=(replace(top, youngs_modulus_pa=e95),
+                                        *DUCARNE2017.layers[1:]))
+    assert abs(soft.min_shear_speed_m_s - 95.0) < 1e-9
+    h = production_green(soft).mesh.h_m
+    assert h == pytest.approx(1 / 3)
+    assert 95.0 / (h * 30.0) >= 7.0 > 95.0 / (0.5 * 30.0)
