@@ -1,0 +1,108 @@
+"""Why the surrogate misses its accuracy target: fit, regime and data-size diagnostics.
+
+Run: python benchmarks/surrogate_diagnostics.py [--model data/models/ducarne2017]
+         [--data data/datasets/ducarne2017] [--learning-curve] [--out FILE.json]
+
+Prints, for the registered model and its training set:
+1. the median relative error |pred/true - 1| (all 184 outputs) on the train, validation
+   and test splits: a model that does not fit its own training rows is limited by the
+   function, not by over-fitting;
+2. the test error split by wheel lift-off, from the vehicle model of each test scenario
+   (lowest contact force / static force of either axle): below lift-off the whole chain
+   (linear vehicle on the effective profile, linear ground) is linear in the profile;
+3. with --learning-curve: the same ensemble retrained (defaults of ``surrogate train``)
+   on 25 %, 50 % and 100 % of the training rows, validation and test split unchanged.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+
+from highfi.pipeline import get_green, scenario_loads
+from highfi.road import Hump
+from highfi.scenario import Scenario
+from surrogate import domain
+from surrogate.config import TrainConfig
+from surrogate.dataset import arrays, load_dataset
+from surrogate.predict import load_model
+from surrogate.train import fit, split_frame
+
+
+def median_error(model, shape_idx, cont, y) -> float:
+    pred = model.predict_arrays(shape_idx, cont).value_m_s
+    return float(np.median(np.abs(pred / y - 1)))
+
+
+def lowest_contact_ratio(shape: str, cont_row: np.ndarray, gf) -> float:
+    h, length, v, tf = cont_row
+    loads = scenario_loads(Scenario(Hump(shape, h, length), v, tf), gf)
+    f = loads.force_n
+    return float(min(f[0].min() / np.median(f[0]), f[1].min() / np.median(f[1])))
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--model", default="data/models/ducarne2017")
+    p.add_argument("--data", default="data/datasets/ducarne2017")
+    p.add_argument("--learning-curve", action="store_true")
+    p.add_argument("--out", default=None, help="write the figures as JSON here")
+    args = p.parse_args()
+    model = load_model(args.model)
+    df = load_dataset(args.data)
+    config = TrainConfig(**{k: v for k, v in model.meta["train_config"].items()
+                            if k in TrainConfig.__dataclass_fields__})
+    parts = split_frame(df, config)
+    shape_idx, cont, y = arrays(df)
+    out: dict = {"model": args.model, "data": args.data}
+
+    print("1. median relative error, all outputs")
+    out["fit"] = {}
+    for name, rows in parts.items():
+        e = median_error(model, shape_idx[rows], cont[rows], y[rows])
+        out["fit"][name] = e
+        print(f"   {name:5s} {len(rows):5d} scenarios: {100 * e:5.2f} %")
+
+    print("2. test error by wheel lift-off (vehicle model of each test scenario)")
+    gf = get_green(model.meta["soil"])
+    te = parts["test"]
+    ratio = np.array([lowest_contact_ratio(domain.SHAPES[shape_idx[i]], cont[i], gf)
+                      for i in te])
+    rel = np.abs(model.predict_arrays(shape_idx[te], cont[te]).value_m_s / y[te] - 1)
+    out["lift_off"] = {}
+    for label, mask in (("contact kept (linear chain)", ratio > 1e-9),
+                        ("a wheel lifts off", ratio <= 1e-9)):
+        e = float(np.median(rel[mask])) if mask.any() else float("nan")
+        q = float(np.quantile(rel[mask], 0.95)) if mask.any() else float("nan")
+        out["lift_off"][label] = {"n": int(mask.sum()), "median": e, "p95": q}
+        print(f"   {label:28s} {int(mask.sum()):4d} scenarios: median {100 * e:5.2f} %, "
+              f"p95 {100 * q:5.1f} %")
+
+    if args.learning_curve:
+        print("3. learning curve (ensemble retrained on part of the training rows)")
+        rng = np.random.default_rng(0)
+        x = domain.features(shape_idx, cont)
+        logy = np.log(y)
+        va = parts["val"]
+        out["learning_curve"] = []
+        for frac in (0.25, 0.5, 1.0):
+            tr = np.sort(rng.permutation(parts["train"])[: int(frac * len(parts["train"]))])
+            t0 = time.perf_counter()
+            ens, _ = fit(x[tr], logy[tr], x[va], logy[va], config,
+                         domain.bounds_from_json(model.meta["bounds"]))
+            m = type(model)(ens, model.meta)
+            e = median_error(m, shape_idx[te], cont[te], y[te])
+            out["learning_curve"].append({"n_train": int(len(tr)), "test_median": e})
+            print(f"   {len(tr):5d} training scenarios: test median {100 * e:5.2f} % "
+                  f"({time.perf_counter() - t0:.0f} s)", flush=True)
+    if args.out:
+        with open(args.out, "w") as fh:
+            json.dump(out, fh, indent=2)
+        print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
