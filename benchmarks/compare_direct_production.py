@@ -35,6 +35,10 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--duration-s", type=float, default=3.0)
     p.add_argument("--out", default="docs/superposition_production.json")
+    p.add_argument("--direct-from", default=None, metavar="JSON",
+                   help="reuse the direct run of an earlier output of this script (same "
+                        "scenario, record and mesh; the direct run does not depend on the "
+                        "Green's functions) instead of 20 more minutes of FE")
     args = p.parse_args()
     gf = get_green("ducarne2017")
     s = Scenario(Hump.default("flat-top"), 30 / 3.6)
@@ -50,11 +54,22 @@ def main() -> None:
     t0 = time.perf_counter()
     vg = superpose(gf, Cut.x_m, forces, F_CUT_FACTOR * gf.f_max_hz)
     t_green = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    vd = _direct_velocity(gf, Cut, forces, _tqdm_progress("direct FE run"))
-    t_direct = time.perf_counter() - t0
     res = {}
-    for name, v in (("green", vg), ("direct", vd)):
+    if args.direct_from:
+        old = json.loads(open(args.direct_from).read())
+        same = (old["scenario"] == s.to_dict() and old["n_steps"] == n
+                and old["mesh"] == gf.meta["spec"]["mesh"])
+        if not same:
+            sys.exit(f"{args.direct_from}: another scenario, record or mesh; run without "
+                     "--direct-from")
+        res["direct"], t_direct = old["direct"], old["t_direct_s"]
+        runs = (("green", vg),)
+    else:
+        t0 = time.perf_counter()
+        vd = _direct_velocity(gf, Cut, forces, _tqdm_progress("direct FE run"))
+        t_direct = time.perf_counter() - t0
+        runs = (("green", vg), ("direct", vd))
+    for name, v in runs:
         ppv, kbf = indicators_from_velocity(*decimated(postprocess(v, gf.dt_s, gf.f_max_hz),
                                                        gf.dt_s, gf.f_max_hz))
         res[name] = {"ppv_mm_s": {c: (1e3 * a).tolist() for c, a in ppv.items()},
@@ -64,7 +79,9 @@ def main() -> None:
                for c in ("x", "y", "z", "max")} for k in ("ppv_mm_s", "kbf_max_mm_s")}
     out = {"scenario": s.to_dict(), "duration_s": args.duration_s, "n_steps": n,
            "n_dofs_green_quarter_model": gf.meta["n_dofs"], "t_green_superposition_s": t_green,
-           "t_direct_s": t_direct, "max_rel_diff": rel, **res,
+           "t_direct_s": t_direct, "mesh": gf.meta["spec"]["mesh"],
+           "x_component": gf.meta.get("x_component", "translation"),
+           "max_rel_diff": rel, **res,
            "distances_m": gf.distances_m.tolist()}
     with open(args.out, "w") as fh:
         json.dump(out, fh, indent=2)

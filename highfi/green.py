@@ -72,6 +72,8 @@ class GreenSpec:
     the Green's run uses its quarter model (x >= 0), the direct run the half model.
     ``dt_s`` Newmark step (s); ``duration_s`` length of the recorded impulse response (s);
     ``taper_m`` length of the cosine taper of the loads at both path ends (m).
+    ``x_by_reciprocity``: take the x component from a second run instead of from
+    translation (see :func:`compute_green_function`).
     """
 
     mesh: MeshSpec = PRODUCTION_SPEC
@@ -82,6 +84,7 @@ class GreenSpec:
     taper_m: float = 3.0
     solver: str = "auto"
     mass: str = "mixed"
+    x_by_reciprocity: bool = False
 
     def __post_init__(self) -> None:
         x0, x1 = self.mesh.x_range_m
@@ -106,8 +109,9 @@ class GreenSpec:
 
 
 #: Production spec of the seed's soil: h = 0.5 m (f_max 30 Hz at 7 points per shortest shear
-#: wavelength), path |x| <= 12 m, dt = 2 ms, impulse response recorded for 1.5 s.
-PRODUCTION_GREEN = GreenSpec()
+#: wavelength), path |x| <= 12 m, dt = 2 ms, impulse response recorded for 1.5 s; the x
+#: component by reciprocity (exact for every path node, 23 more right-hand sides).
+PRODUCTION_GREEN = GreenSpec(x_by_reciprocity=True)
 
 #: Elements per shortest shear wavelength at 30 Hz that :func:`production_green` asks of the
 #: horizontal spacing (N = 7.07 for ducarne2017 at h = 1/2 m; Bloch phase-speed error of
@@ -296,11 +300,22 @@ def compute_green_function(soil: Soil, spec: GreenSpec = PRODUCTION_GREEN, *,
     dist = np.asarray(spec.distances_m, dtype=float)
     record = np.array([[mesh.node_at(x, d, 0.0) for x in xi] for d in dist]).ravel()
     source = mesh.node_at(0.0, spec.wheel_track_y_m, 0.0)
+    # one progress scale over both runs when the x component comes from a second one
+    n_total = spec.n_steps * (2 if spec.x_by_reciprocity else 1)
+    z_progress = None if progress is None else (lambda n, _: progress(n, n_total))
     _, v, _ = impulse_response(system, source, spec.n_steps, record, component=2,
-                               progress=progress)
+                               progress=z_progress)
     # 1 N on the quarter model's symmetry plane x = 0 is 2 N on the half model.
     velocity = (0.5 * v).reshape(3, dist.size, n_xi, spec.n_steps)
     t3 = time.perf_counter()
+    timings = {"assembly": t1 - t0, "factorize": t2 - t1, "steps": t3 - t2,
+               "per_step": (t3 - t2) / spec.n_steps}
+    n_dofs, solver_name = int(model.n_dofs), system.solver
+    del system, model  # free the factor before a second one is made
+    if spec.x_by_reciprocity:
+        x_progress = None if progress is None else (
+            lambda n, _: progress(spec.n_steps + n, n_total))
+        velocity[0] = _x_by_reciprocity(mesh, spec, xi, dist, timings, x_progress)
     meta = {
         "format_version": GREEN_FORMAT_VERSION,
         "code_version": __version__,
@@ -308,14 +323,43 @@ def compute_green_function(soil: Soil, spec: GreenSpec = PRODUCTION_GREEN, *,
         "spec": _spec_dict(spec),
         "f_max_hz": float(qspec.f_max_hz),
         "h_m": float(h),
-        "n_dofs": int(model.n_dofs),
-        "solver": system.solver,
-        "timings_s": {"assembly": t1 - t0, "factorize": t2 - t1, "steps": t3 - t2,
-                      "per_step": (t3 - t2) / spec.n_steps},
+        "n_dofs": n_dofs,
+        "solver": solver_name,
+        "x_component": "reciprocity" if spec.x_by_reciprocity else "translation",
+        "timings_s": timings,
         "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
     return GreenFunction(velocity, xi, dist, spec.dt_s,
                          spec.wheel_track_y_m, spec.taper_m, meta)
+
+
+def _x_by_reciprocity(mesh, spec: GreenSpec, xi: np.ndarray, dist: np.ndarray,
+                      timings: dict, progress) -> np.ndarray:
+    """The x component of the kernel, (n_distances, n_xi, n_steps), exact for every path
+    node instead of translated from the node at x = 0.
+
+    Reciprocity (K, M, C symmetric, zero initial state): the x velocity at receiver (0, d)
+    due to a unit z force at the path node (xi, y_w) equals the z velocity at (xi, y_w) due
+    to a unit x force at (0, d). A unit x force on the plane x = 0 makes u_x even and u_y,
+    u_z odd in x: the quarter model with u_y = u_z = 0 on x = 0 (``antisymmetric_faces``),
+    one right-hand side per receiver, z velocity recorded along the wheel track. Stored in
+    the translation convention of :attr:`GreenFunction.velocity` (kernel_spectrum takes
+    G(-x_j), and flips the x sign for x_j > 0), i.e. as minus the reciprocal response. This
+    is what the direct run computes for a load at any path node, boundaries included."""
+    from highfi.ground import impulse_responses, model_from_mesh, newmark_system
+
+    t0 = time.perf_counter()
+    model = model_from_mesh(mesh, mass=spec.mass, antisymmetric_faces=("x_min",))
+    t1 = time.perf_counter()
+    system = newmark_system(model, spec.dt_s, spec.solver)
+    t2 = time.perf_counter()
+    rec = model.dofs([mesh.node_at(0.0, d, 0.0) for d in dist], 0)
+    path = model.dofs([mesh.node_at(x, spec.wheel_track_y_m, 0.0) for x in xi], 2)
+    r = impulse_responses(system, rec, spec.n_steps, path, progress=progress)
+    t3 = time.perf_counter()
+    timings.update({"x_assembly": t1 - t0, "x_factorize": t2 - t1, "x_steps": t3 - t2,
+                    "x_per_step": (t3 - t2) / spec.n_steps, "x_rhs": int(len(dist))})
+    return -0.5 * r
 
 
 def save_green(gf: GreenFunction, path: str | Path) -> Path:

@@ -61,6 +61,7 @@ __all__ = [
     "GroundModel",
     "build_model",
     "model_from_mesh",
+    "impulse_responses",
     "factorize",
     "available_solvers",
     "NewmarkSystem",
@@ -413,11 +414,24 @@ class GroundModel:
         return self.dof_map[3 * np.asarray(nodes, dtype=np.int64) + int(component)]
 
 
-def _dof_map(mesh: GroundMesh) -> np.ndarray:
+def _dof_map(mesh: GroundMesh, antisymmetric_faces: tuple[str, ...] = ()) -> np.ndarray:
+    """Kept-DOF numbering: on a symmetry face the normal displacement is removed, on an
+    antisymmetric one (``antisymmetric_faces``, a subset of the symmetry faces) the two
+    tangential ones (a load along the normal through the plane: u_n even, u_t odd)."""
+    unknown = set(antisymmetric_faces) - set(mesh.symmetry_faces)
+    if unknown:
+        raise InputError(f"antisymmetric_faces {sorted(unknown)} are not symmetry planes of "
+                         f"this mesh ({', '.join(mesh.symmetry_faces)})")
     keep = np.ones(3 * mesh.n_nodes, dtype=bool)
     for name in mesh.symmetry_faces:
         f = mesh.faces[name]
-        keep[3 * np.unique(f.nodes) + f.normal_axis] = False
+        nodes = 3 * np.unique(f.nodes)
+        if name in antisymmetric_faces:
+            for c in range(3):
+                if c != f.normal_axis:
+                    keep[nodes + c] = False
+        else:
+            keep[nodes + f.normal_axis] = False
     dof_map = np.full(keep.size, -1, dtype=np.int64)
     dof_map[keep] = np.arange(int(keep.sum()))
     return dof_map
@@ -425,10 +439,12 @@ def _dof_map(mesh: GroundMesh) -> np.ndarray:
 
 def model_from_mesh(mesh: GroundMesh, *, mass: str = "mixed", lumped_fraction: float = 0.5,
                     volumetric: str = "selective", dashpots: str = "consistent",
-                    absorbing: bool = True) -> GroundModel:
-    """Assemble K, M, C (material + dashpots) with the symmetry DOFs removed."""
+                    absorbing: bool = True,
+                    antisymmetric_faces: tuple[str, ...] = ()) -> GroundModel:
+    """Assemble K, M, C (material + dashpots) with the symmetry DOFs removed
+    (``antisymmetric_faces``: see :func:`_dof_map`)."""
     t0 = time.perf_counter()
-    dof_map = _dof_map(mesh)
+    dof_map = _dof_map(mesh, tuple(antisymmetric_faces))
     K, M, C = assemble_matrices(mesh, volumetric=volumetric, mass=mass,
                                 lumped_fraction=lumped_fraction, dof_map=dof_map)
     if absorbing:
@@ -495,17 +511,18 @@ class _PardisoFactor:
         self.factor_nnz = int(self._iparm[17])
         self.peak_memory_kb = int(max(self._iparm[14], self._iparm[15] + self._iparm[16]))
 
-    def _call(self, phase: int, b: np.ndarray) -> np.ndarray:
+    def _call(self, phase: int, b: np.ndarray, nrhs: int = 1,
+              x: np.ndarray | None = None) -> np.ndarray:
         err = ctypes.c_int32(0)
         i32 = ctypes.POINTER(ctypes.c_int32)
         f64 = ctypes.POINTER(ctypes.c_double)
-        x = self._x
+        x = self._x if x is None else x
         self._fn(self._pt.ctypes.data_as(ctypes.POINTER(self._ps._pt_type[0])),
                  ctypes.byref(ctypes.c_int32(1)), ctypes.byref(ctypes.c_int32(1)),
                  ctypes.byref(ctypes.c_int32(self.mtype)), ctypes.byref(ctypes.c_int32(phase)),
                  ctypes.byref(ctypes.c_int32(self.n)), self._a.ctypes.data_as(f64),
                  self._ia.ctypes.data_as(i32), self._ja.ctypes.data_as(i32),
-                 self._perm.ctypes.data_as(i32), ctypes.byref(ctypes.c_int32(1)),
+                 self._perm.ctypes.data_as(i32), ctypes.byref(ctypes.c_int32(nrhs)),
                  self._iparm.ctypes.data_as(i32), ctypes.byref(ctypes.c_int32(0)),
                  b.ctypes.data_as(f64), x.ctypes.data_as(f64), ctypes.byref(err))
         if err.value != 0:
@@ -513,6 +530,12 @@ class _PardisoFactor:
         return x
 
     def solve(self, b: np.ndarray) -> np.ndarray:
+        """x with A x = b, for b of shape (n,) or (n, k) (k right-hand sides at once)."""
+        if b.ndim == 2:
+            bt = np.ascontiguousarray(b.T, dtype=np.float64)  # column-major (n, k)
+            xt = np.empty_like(bt)
+            self._call(33, bt, nrhs=bt.shape[0], x=xt)
+            return xt.T
         b = np.ascontiguousarray(b, dtype=np.float64)
         return self._call(33, b).copy()
 
@@ -656,7 +679,7 @@ def _load_vector(loads: LoadSpec, n: int, ndof: int, buf: np.ndarray) -> np.ndar
 
 def newmark_steps(system: NewmarkSystem, loads: LoadSpec, n_steps: int,
                   output_dofs: np.ndarray | None = None, *,
-                  progress: Callable[[int, int], None] | None = None
+                  progress: Callable[[int, int], None] | None = None, columns: int = 1
                   ) -> Iterator[tuple[int, np.ndarray, np.ndarray, np.ndarray]]:
     """Yield ``(n, u, v, a)`` at ``output_dofs`` for n = 0..n_steps-1 (t_n = n dt).
 
@@ -665,23 +688,34 @@ def newmark_steps(system: NewmarkSystem, loads: LoadSpec, n_steps: int,
     (-1 gives zeros, e.g. a symmetry-plane component); None yields the full vectors (views,
     copy them to keep). Only the requested DOFs are ever stored by the callers of this
     generator. ``progress(n, n_steps)`` is called after each step.
+
+    ``columns`` > 1 runs that many independent load cases at once (one multi-right-hand-side
+    solve per step): ``loads`` is then a callable returning an (n_dofs, columns) array or
+    None, and u, v, a are (n_dofs, columns) (rows ``output_dofs``).
     """
     n_steps = int(check_range("n_steps", n_steps, 1, 1e8, ""))
+    columns = int(check_range("columns", columns, 1, 1e5, ""))
     m = system.model
     dt = system.dt_s
     ndof = m.n_dofs
     c0, c1, c2 = 4.0 / dt**2, 2.0 / dt, 4.0 / dt
-    u = np.zeros(ndof)
-    v = np.zeros(ndof)
-    a = np.zeros(ndof)
+    shape = (ndof,) if columns == 1 else (ndof, columns)
+    u = np.zeros(shape)
+    v = np.zeros(shape)
+    a = np.zeros(shape)
     buf = np.zeros(ndof)
+    zeros = np.zeros(shape)
     if output_dofs is not None:
         od = np.asarray(output_dofs, dtype=np.int64)
         valid = od >= 0
         odv = np.where(valid, od, 0)
     has_c = m.C.nnz > 0
     for n in range(n_steps):
-        f = _load_vector(loads, n, ndof, buf)
+        if columns == 1:
+            f = _load_vector(loads, n, ndof, buf)
+        else:
+            f = loads(n)
+            f = zeros if f is None else f
         rhs = f + m.M @ (c0 * u + c2 * v + a)
         if has_c:
             rhs += m.C @ (c1 * u + v)
@@ -694,8 +728,9 @@ def newmark_steps(system: NewmarkSystem, loads: LoadSpec, n_steps: int,
         if output_dofs is None:
             yield n, u, v, a
         else:
-            yield (n, np.where(valid, u[odv], 0.0), np.where(valid, v[odv], 0.0),
-                   np.where(valid, a[odv], 0.0))
+            vd = valid if columns == 1 else valid[:, None]
+            yield (n, np.where(vd, u[odv], 0.0), np.where(vd, v[odv], 0.0),
+                   np.where(vd, a[odv], 0.0))
 
 
 def record_nodes(system: NewmarkSystem, loads: LoadSpec, n_steps: int, nodes, *,
@@ -925,6 +960,25 @@ def impulse_response(system: NewmarkSystem, node: int, n_steps: int, record, *,
     vals[0, 0] = 1.0
     return record_nodes(system, NodalLoads(np.array([dof]), vals), n_steps, record,
                         progress=progress)
+
+
+def impulse_responses(system: NewmarkSystem, dofs, n_steps: int, record_dofs, *,
+                      progress=None) -> np.ndarray:
+    """Velocities at ``record_dofs`` (kept-DOF indices) for a unit force (1 N at sample 0)
+    on each of ``dofs`` in turn, all cases in one multi-right-hand-side run:
+    (len(dofs), len(record_dofs), n_steps)."""
+    dofs = np.asarray(dofs, dtype=np.int64)
+    if np.any(dofs < 0):
+        raise InputError("impulse_responses: a loaded DOF is a removed symmetry DOF")
+    k = dofs.size
+    first = np.zeros((system.model.n_dofs, k))
+    first[dofs, np.arange(k)] = 1.0
+    out = np.zeros((k, len(record_dofs), n_steps))
+    for n, _, v, _ in newmark_steps(system, lambda n: first if n == 0 else None, n_steps,
+                                    np.asarray(record_dofs, dtype=np.int64),
+                                    progress=progress, columns=k):
+        out[:, :, n] = v.T
+    return out
 
 
 # ---------------------------------------------------------------- analysis helpers

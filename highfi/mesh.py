@@ -130,7 +130,7 @@ class MeshSpec:
 #: N = 7.1 at 30 Hz), load path and receiver x-range |x| <= 12 m, receivers to 24 m;
 #: 30 m graded margins (elements up to 8 h = 4 m) to the x and y absorbing faces: with the
 #: near-incompressible deep layers the Lysmer faces must be far from the sources for the
-#: model to be translation invariant along x (docs/ground.md section 8; 10 m margins gave
+#: model to be translation invariant along x (docs/ground.md section 10; 10 m margins gave
 #: 34 % between Green's functions and the direct run in the x component).
 PRODUCTION_SPEC = MeshSpec(f_max_hz=30.0, h_m=0.5, x_range_m=(-12.0, 12.0), y_max_m=25.0,
                            margin_m=30.0, depth_m=25.0, max_size_factor=8.0)

@@ -24,6 +24,7 @@ from highfi.ground import (
     direct_moving_load,
     direct_moving_load_from,
     impulse_response,
+    impulse_responses,
     model_from_mesh,
     newmark_period_ratio,
     newmark_steps,
@@ -483,6 +484,53 @@ def test_solvers_agree(mesh):
     ref = sols["superlu"]
     for s, x in sols.items():
         assert np.linalg.norm(x - ref) <= 1e-9 * np.linalg.norm(ref), s
+
+
+def test_solvers_agree_on_many_right_hand_sides(mesh):
+    """A block of right-hand sides solves to the same columns as one at a time."""
+    model = model_from_mesh(mesh)
+    b = np.random.default_rng(3).standard_normal((model.n_dofs, 4))
+    for s in available_solvers():
+        fac = newmark_system(model, 0.005, s).factor
+        x = fac.solve(b)
+        assert x.shape == b.shape, s
+        for j in range(4):
+            assert np.allclose(x[:, j], fac.solve(np.ascontiguousarray(b[:, j])),
+                               rtol=1e-12, atol=1e-20), (s, j)
+
+
+def test_multi_column_impulses_equal_single_runs_and_reciprocity(mesh):
+    """impulse_responses (one multi-right-hand-side run) equals separate runs, and the
+    discrete transfer is reciprocal: the response at DOF a to an impulse at DOF b equals
+    the response at b to an impulse at a (K, M, C symmetric; the premise of the x
+    component by reciprocity in highfi.green)."""
+    model = model_from_mesh(mesh)
+    system = newmark_system(model, 0.005)
+    a = model.dofs([mesh.node_at(0.0, 3.0, 0.0)], 0)[0]          # x at a receiver
+    b = model.dofs([mesh.node_at(2.0, 1.0, 0.0)], 2)[0]          # z at a path node
+    c = model.dofs([mesh.node_at(-1.0, 1.0, 0.0)], 2)[0]
+    r = impulse_responses(system, [a, b], 60, [a, b, c])
+    for k, dof in enumerate((a, b)):
+        single = np.stack([v for _, _, v, _ in newmark_steps(
+            system, NodalLoads(np.array([dof]), np.eye(1, 60)[0][:, None]), 60,
+            np.array([a, b, c]))], axis=-1)
+        assert np.allclose(r[k], single, rtol=0, atol=1e-10 * np.abs(single).max())
+    assert np.abs(r[0, 1]).max() > 0
+    assert np.allclose(r[0, 1], r[1, 0], rtol=1e-8, atol=1e-8 * np.abs(r[0, 1]).max())
+
+
+def test_antisymmetric_plane_keeps_the_normal_component():
+    spec = MeshSpec(f_max_hz=10.0, h_m=1.0, x_range_m=(0.0, 3.0), y_max_m=3.0, margin_m=0.0,
+                    depth_m=3.0, symmetric_x=True)
+    m = build_mesh(homogeneous(), spec)
+    sym = model_from_mesh(m)
+    anti = model_from_mesh(m, antisymmetric_faces=("x_min",))
+    node = m.node_at(0.0, 2.0, 0.0)
+    assert sym.dofs([node], 0)[0] < 0 and sym.dofs([node], 2)[0] >= 0
+    assert anti.dofs([node], 0)[0] >= 0
+    assert anti.dofs([node], 1)[0] < 0 and anti.dofs([node], 2)[0] < 0
+    with pytest.raises(InputError, match="antisymmetric_faces"):
+        model_from_mesh(m, antisymmetric_faces=("x_max",))
 
 
 def test_point_load_symmetry_factor():

@@ -78,6 +78,25 @@ def test_green_equals_direct_for_vertical_and_max(test_green):
     assert direct.source == "highfi-direct"
 
 
+def test_x_by_reciprocity_equals_direct():
+    """With the x kernel from the reciprocal runs (one unit x force per receiver, z velocity
+    along the wheel track) the superposition reproduces the direct run's x component too,
+    where translation misses it by tens of per cent on this small box (measured: 1e-4
+    against 0.77). What is left is the record length and band limit of the superposition."""
+    from dataclasses import replace
+
+    from highfi.green import TEST_GREEN, compute_green_function
+    from highfi.soil import DUCARNE2017
+
+    gf = compute_green_function(DUCARNE2017, replace(TEST_GREEN, x_by_reciprocity=True))
+    assert gf.meta["x_component"] == "reciprocity" and gf.meta["timings_s"]["x_rhs"] == 3
+    green = run(DEFAULT, "green", green=gf)
+    direct = run(DEFAULT, "direct", green=gf)
+    for key in ("ppv_m_s", "kbf_max_m_s"):
+        rel = np.abs(getattr(green, key)["x"] / getattr(direct, key)["x"] - 1)
+        assert rel.max() < 2e-3, (key, rel)
+
+
 def test_dynamic_load_raises_vibration(data_env):
     """The hump's dynamic loads dominate the quasi-static passage of the axle weights."""
     flat = Scenario(Hump("half-sine", 0.001, 8.0), 30 / 3.6)  # a 1 mm, 8 m bump: nearly flat
