@@ -32,7 +32,8 @@ def main() -> None:
     s = Scenario(Hump.default("flat-top"), 30 / 3.6)
     rows = {}
     for dt in (0.002, 0.001):
-        spec = replace(PRODUCTION_GREEN, mesh=mesh, dt_s=dt, duration_s=1.2, taper_m=2.0)
+        spec = replace(PRODUCTION_GREEN, mesh=mesh, dt_s=dt, duration_s=1.2, taper_m=2.0,
+                       x_by_reciprocity=False)  # "max" (= z here) only
         t0 = time.perf_counter()
         gf = compute_green_function(DUCARNE2017, spec)
         res = run(s, green=gf)

@@ -37,7 +37,8 @@ def main() -> None:
     for h in hs:
         mesh = replace(PRODUCTION_SPEC, h_m=h, x_range_m=(-6.0, 6.0), margin_m=6.0,
                        depth_m=15.0)
-        spec = replace(PRODUCTION_GREEN, mesh=mesh, duration_s=1.2, taper_m=2.0)
+        spec = replace(PRODUCTION_GREEN, mesh=mesh, duration_s=1.2, taper_m=2.0,
+                       x_by_reciprocity=False)  # "max" (= z here) only
         t0 = time.perf_counter()
         gf = compute_green_function(DUCARNE2017, spec)
         res = run(s, green=gf)

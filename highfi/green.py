@@ -141,7 +141,10 @@ class GreenFunction:
 
     ``velocity[c, i, k, n]``: component c (x, y, z) at (xi_m[k], distances_m[i], 0), time
     n dt, per newton of vertical force (+z, on the half model) at (0, wheel_track_y_m, 0) at
-    time sample 0.
+    time sample 0. With ``meta["x_component"] == "reciprocity"`` the x entry is instead
+    minus the x velocity at (0, distances_m[i], 0) due to that force at (xi_m[k],
+    wheel_track_y_m, 0), the same quantity in a translation-invariant model, computed for
+    every path node (:func:`_x_by_reciprocity`).
     """
 
     velocity: np.ndarray
@@ -382,7 +385,8 @@ def save_green(gf: GreenFunction, path: str | Path) -> Path:
                 "produced_by": f"highfi green --soil {gf.soil_id} (highfi {__version__})",
                 **{k: gf.meta[k] for k in ("format_version", "code_version", "f_max_hz",
                                            "h_m", "n_dofs", "solver", "timings_s",
-                                           "created_utc", "spec", "soil")}}
+                                           "created_utc", "spec", "soil")},
+                "x_component": gf.meta.get("x_component", "translation")}
     mpath = path.with_name("manifest.json")
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".manifest.", suffix=".tmp")
     with os.fdopen(fd, "w") as fh:
