@@ -161,7 +161,8 @@ def cmd_retrain(args) -> int:
     retrain(args.soil, work=args.work, n=args.n, seed=args.seed, jobs=args.jobs,
             backend=args.backend, scheduler=args.scheduler, config=_train_config(args),
             runner=_runner(args.runner), progress=not args.quiet, restart=args.restart,
-            echo=lambda s: print(s, file=sys.stderr))
+            echo=lambda s: print(s, file=sys.stderr),
+            x_by_reciprocity=not args.x_by_translation)
     return 0
 
 
@@ -213,6 +214,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--work", type=Path, default=None,
                    help="work directory (default: data/retrain/<soil id>/)")
     p.add_argument("--restart", action="store_true", help="discard a previous run's work")
+    p.add_argument("--x-by-translation", action="store_true",
+                   help="Green's functions in one FE run instead of two (faster; the x "
+                        "component is then translated from one source and only "
+                        "approximate, docs/ground.md section 10)")
     _add_generation(p)
     _add_training(p)
     p.set_defaults(func=cmd_retrain)

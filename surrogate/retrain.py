@@ -28,7 +28,7 @@ import json
 import shutil
 import tempfile
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from datetime import UTC, datetime
 from pathlib import Path
 
@@ -56,6 +56,7 @@ class RetrainContext:
     progress: bool = True
     echo: Callable[[str], None] = print
     soil: object = None
+    x_by_reciprocity: bool = True      # x component of the Green's functions (highfi.green)
 
     @property
     def soil_id(self) -> str:
@@ -84,7 +85,8 @@ def stage_soil(ctx: RetrainContext) -> dict:
     return {"soil": ctx.soil.id, "layers": len(ctx.soil.layers)}
 
 
-def _compute_green(soil, out_dir: Path, progress: bool) -> None:
+def _compute_green(soil, out_dir: Path, progress: bool, *, x_by_reciprocity: bool = True
+                   ) -> None:
     """The Green's functions of ``soil`` (production spec, element size by the soil's
     rule: :func:`highfi.green.production_green`) into ``out_dir/green.npz``
     (+ manifest.json), the file ``highfi.pipeline.run`` reads for this soil id."""
@@ -101,22 +103,27 @@ def _compute_green(soil, out_dir: Path, progress: bool) -> None:
             bar.total = total
             bar.update(n - bar.n)
     try:
-        gf = compute_green_function(soil, production_green(soil), progress=cb)
+        spec = replace(production_green(soil), x_by_reciprocity=x_by_reciprocity)
+        gf = compute_green_function(soil, spec, progress=cb)
     finally:
         if bar is not None:
             bar.close()
     save_green(gf, out_dir / "green.npz")
 
 
-def _stored_green_matches(path: Path, soil) -> bool:
-    """A Green's function already stored for exactly this soil (e.g. by ``highfi green``)."""
+def _stored_green_matches(path: Path, soil, x_by_reciprocity: bool = True) -> bool:
+    """A Green's function already stored for exactly this soil (e.g. by ``highfi green``),
+    with the x component made the way asked."""
     if not path.is_file():
         return False
     try:
         from highfi.green import green_soil, load_green
         from highfi.soil import to_toml
 
-        return to_toml(green_soil(load_green(path))) == to_toml(soil)
+        gf = load_green(path)
+        x_kind = "reciprocity" if x_by_reciprocity else "translation"
+        return (to_toml(green_soil(gf)) == to_toml(soil)
+                and gf.meta.get("x_component", "translation") == x_kind)
     except Exception:  # noqa: BLE001 - unreadable or other soil: compute it again
         return False
 
@@ -125,12 +132,13 @@ def stage_green(ctx: RetrainContext) -> dict:
     from surrogate.dataset import default_green_hash
 
     final = green_dir(ctx.soil_id)
-    if _stored_green_matches(final / "green.npz", ctx.soil):
+    if _stored_green_matches(final / "green.npz", ctx.soil, ctx.x_by_reciprocity):
         ctx.echo(f"    Green's functions of {ctx.soil_id!r} already stored in {final}; kept")
     else:
         partial = final.parent / f".{ctx.soil_id}.partial"
         partial.mkdir(parents=True, exist_ok=True)
-        _compute_green(ctx.soil, partial, ctx.progress)
+        _compute_green(ctx.soil, partial, ctx.progress,
+                       x_by_reciprocity=ctx.x_by_reciprocity)
         replace_dir(partial, final)
     return {"green_dir": str(final), "green_hash": default_green_hash(ctx.soil_id)}
 
@@ -218,9 +226,12 @@ def marker_path(work: Path, stage: str) -> Path:
 def retrain(soil_file: str | Path, *, work: str | Path | None = None, n: int = 4000,
             seed: int = 0, jobs: int = 2, backend: str = "loky", scheduler=None,
             config: TrainConfig | None = None, runner=None, progress: bool = True,
-            restart: bool = False, echo: Callable[[str], None] = print) -> Path:
+            restart: bool = False, echo: Callable[[str], None] = print,
+            x_by_reciprocity: bool = True) -> Path:
     """Run (or resume) every stage for the soil in ``soil_file``; return the registered
-    model directory ``data/models/<soil id>/``."""
+    model directory ``data/models/<soil id>/``. ``x_by_reciprocity=False`` makes the
+    Green's functions in one run instead of two (the x component then only approximate:
+    docs/ground.md section 10)."""
     import sys
 
     from highfi.soil import load_soil
@@ -233,6 +244,7 @@ def retrain(soil_file: str | Path, *, work: str | Path | None = None, n: int = 4
         shutil.rmtree(work)
     (work / "stages").mkdir(parents=True, exist_ok=True)
     params = {"soil_id": soil.id, "soil_sha256": _file_sha256(soil_file), "n": int(n),
+              "x_by_reciprocity": bool(x_by_reciprocity),
               "seed": int(seed), "train_config": asdict(config) | {"hidden":
                                                                    list(config.hidden)}}
     ppath = work / "retrain.json"
@@ -247,7 +259,7 @@ def retrain(soil_file: str | Path, *, work: str | Path | None = None, n: int = 4
         ppath.write_text(json.dumps(params, indent=2, sort_keys=True) + "\n")
     ctx = RetrainContext(soil_file=soil_file, work=work, n=n, seed=seed, jobs=jobs,
                          backend=backend, scheduler=scheduler, config=config, runner=runner,
-                         progress=progress, echo=echo)
+                         progress=progress, echo=echo, x_by_reciprocity=x_by_reciprocity)
     module = sys.modules[__name__]
     for i, stage in enumerate(STAGES, start=1):
         marker = marker_path(work, stage)

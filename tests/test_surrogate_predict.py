@@ -207,7 +207,7 @@ SITE = REPO / "data" / "soils" / "example_site.toml"
 
 
 def _fake_green(calls):
-    def compute(soil, out_dir, progress):
+    def compute(soil, out_dir, progress, **kwargs):
         calls.append(soil.id)
         (Path(out_dir) / "green.npz").write_bytes(b"stub Green's function of " + soil.id.encode())
     return compute
