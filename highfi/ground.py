@@ -679,7 +679,8 @@ def _load_vector(loads: LoadSpec, n: int, ndof: int, buf: np.ndarray) -> np.ndar
 
 def newmark_steps(system: NewmarkSystem, loads: LoadSpec, n_steps: int,
                   output_dofs: np.ndarray | None = None, *,
-                  progress: Callable[[int, int], None] | None = None, columns: int = 1
+                  progress: Callable[[int, int], None] | None = None,
+                  columns: int | None = None
                   ) -> Iterator[tuple[int, np.ndarray, np.ndarray, np.ndarray]]:
     """Yield ``(n, u, v, a)`` at ``output_dofs`` for n = 0..n_steps-1 (t_n = n dt).
 
@@ -689,17 +690,19 @@ def newmark_steps(system: NewmarkSystem, loads: LoadSpec, n_steps: int,
     copy them to keep). Only the requested DOFs are ever stored by the callers of this
     generator. ``progress(n, n_steps)`` is called after each step.
 
-    ``columns`` > 1 runs that many independent load cases at once (one multi-right-hand-side
-    solve per step): ``loads`` is then a callable returning an (n_dofs, columns) array or
-    None, and u, v, a are (n_dofs, columns) (rows ``output_dofs``).
+    ``columns`` (an int, 1 included) runs that many independent load cases at once (one
+    multi-right-hand-side solve per step): ``loads`` is then a callable returning an
+    (n_dofs, columns) array or None, and u, v, a are (n_dofs, columns) (rows
+    ``output_dofs``). None (default): one load case, 1D vectors.
     """
     n_steps = int(check_range("n_steps", n_steps, 1, 1e8, ""))
-    columns = int(check_range("columns", columns, 1, 1e5, ""))
+    if columns is not None:
+        columns = int(check_range("columns", columns, 1, 1e5, ""))
     m = system.model
     dt = system.dt_s
     ndof = m.n_dofs
     c0, c1, c2 = 4.0 / dt**2, 2.0 / dt, 4.0 / dt
-    shape = (ndof,) if columns == 1 else (ndof, columns)
+    shape = (ndof,) if columns is None else (ndof, columns)
     u = np.zeros(shape)
     v = np.zeros(shape)
     a = np.zeros(shape)
@@ -711,7 +714,7 @@ def newmark_steps(system: NewmarkSystem, loads: LoadSpec, n_steps: int,
         odv = np.where(valid, od, 0)
     has_c = m.C.nnz > 0
     for n in range(n_steps):
-        if columns == 1:
+        if columns is None:
             f = _load_vector(loads, n, ndof, buf)
         else:
             f = loads(n)
@@ -728,7 +731,7 @@ def newmark_steps(system: NewmarkSystem, loads: LoadSpec, n_steps: int,
         if output_dofs is None:
             yield n, u, v, a
         else:
-            vd = valid if columns == 1 else valid[:, None]
+            vd = valid if columns is None else valid[:, None]
             yield (n, np.where(vd, u[odv], 0.0), np.where(vd, v[odv], 0.0),
                    np.where(vd, a[odv], 0.0))
 

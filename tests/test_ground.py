@@ -517,6 +517,8 @@ def test_multi_column_impulses_equal_single_runs_and_reciprocity(mesh):
         assert np.allclose(r[k], single, rtol=0, atol=1e-10 * np.abs(single).max())
     assert np.abs(r[0, 1]).max() > 0
     assert np.allclose(r[0, 1], r[1, 0], rtol=1e-8, atol=1e-8 * np.abs(r[0, 1]).max())
+    one = impulse_responses(system, [a], 60, [a, b, c])  # a single case is still a block
+    assert np.allclose(one[0], r[0], rtol=0, atol=1e-10 * np.abs(r[0]).max())
 
 
 def test_antisymmetric_plane_keeps_the_normal_component():
