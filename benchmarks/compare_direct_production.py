@@ -2,9 +2,10 @@
 mesh, for the seed's validation case (Volvo FL6, 30 km/h, 54 mm flat-top).
 
 Run: python benchmarks/compare_direct_production.py [--duration-s 3.0] [--out FILE.json]
+                                                    [--direct-from EARLIER.json]
 Both methods get the same tapered axle loads and the same post-processing (f_max
 low-pass, 0.5 Hz high-pass); the record is cut to --duration-s (both axle events are
-inside 3 s) to keep the direct run affordable (~1 s per step on 364k DOF).
+inside 3 s) to keep the direct run affordable (~0.8 s per step on 470k DOF, 20 min).
 """
 
 from __future__ import annotations
