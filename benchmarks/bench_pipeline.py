@@ -13,10 +13,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import statistics
 import time
 
 import numpy as np
+from _common import median_time  # benchmarks/ sibling module
 
 from highfi.green import superpose, tapered_axle_forces
 from highfi.pipeline import (
@@ -32,15 +32,6 @@ from highfi.road import Hump
 from highfi.scenario import Scenario
 
 
-def median_time(fn, repeat: int) -> float:
-    times = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
-
-
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--repeat", type=int, default=9)
@@ -52,8 +43,7 @@ def main() -> None:
     t0 = time.perf_counter()
     gf = get_green(args.soil)
     t_load = time.perf_counter() - t0
-    run(s)  # warm-up: kernel spectrum cached
-    t_run = median_time(lambda: run(s), args.repeat)
+    t_run = median_time(lambda: run(s), args.repeat)  # its warm-up caches the kernel spectrum
     loads = scenario_loads(s, gf)
     t_vehicle = median_time(lambda: scenario_loads(s, gf), args.repeat)
     half = gf.meta["spec"]["mesh"]["x_range_m"][1]

@@ -14,25 +14,14 @@ of the default architecture (the cost does not depend on the weights).
 from __future__ import annotations
 
 import argparse
-import statistics
-import time
 
 import torch
+from _common import median_time  # benchmarks/ sibling module
 
 from highfi.scenario import Scenario
 from surrogate import domain
 from surrogate.config import TrainConfig
 from surrogate.dataset import design
-
-
-def timed(fn, repeat: int) -> float:
-    fn()  # warm-up
-    times = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
 
 
 def get_model(spec: str | None):
@@ -66,13 +55,13 @@ def main() -> None:
           f"prediction threads {model.threads} (process: {torch.get_num_threads()})")
     one = [Scenario.from_dict({"shape": "flat-top", "height_mm": 54, "length_m": 1.7,
                                "speed_kmh": 30})]
-    t1 = timed(lambda: model.predict(one), args.repeat)
+    t1 = median_time(lambda: model.predict(one), args.repeat)
     print(f"single scenario, predict([s]):       {1e3 * t1:8.3f} ms   (target <= 1 ms)")
     many = design(args.batch, seed=1)
     shape_idx, cont = domain.scenario_inputs(many)
     reps = max(3, args.repeat // 40)
-    tb = timed(lambda: model.predict(many), reps)
-    ta = timed(lambda: model.predict_arrays(shape_idx, cont), reps)
+    tb = median_time(lambda: model.predict(many), reps)
+    ta = median_time(lambda: model.predict_arrays(shape_idx, cont), reps)
     print(f"batch of {args.batch}, predict(list):   {args.batch / tb:10.0f} scenarios/s "
           f"({1e3 * tb:.0f} ms; target >= 20,000/s)")
     print(f"batch of {args.batch}, predict_arrays:  {args.batch / ta:10.0f} scenarios/s "

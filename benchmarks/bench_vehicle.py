@@ -8,23 +8,13 @@ cached between runs) and of its two parts. Target (issue 2): well under 0.2 s.
 from __future__ import annotations
 
 import argparse
-import statistics
-import time
 from functools import partial
+
+from _common import median_time  # benchmarks/ sibling module
 
 from highfi.road import Hump
 from highfi.tyre import effective_profile
 from highfi.vehicle import VOLVO_FL6, simulate
-
-
-def timed(fn, repeat: int) -> float:
-    fn()  # warm-up (imports, first allocation)
-    times = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
 
 
 def profiles(hump: Hump, contact: str) -> None:
@@ -41,9 +31,9 @@ def main() -> None:
                                       ("watts", 30, "radial"), ("watts", 60, "radial"),
                                       ("flat-top", 30, "point")]:
         hump = Hump.default(shape)
-        t_sim = timed(partial(simulate, VOLVO_FL6, hump, speed_kmh / 3.6, contact=contact),
+        t_sim = median_time(partial(simulate, VOLVO_FL6, hump, speed_kmh / 3.6, contact=contact),
                       args.repeat)
-        t_prof = timed(partial(profiles, hump, contact), args.repeat)
+        t_prof = median_time(partial(profiles, hump, contact), args.repeat)
         label = f"{shape} {speed_kmh} km/h {contact}"
         print(f"{label:<34} {1e3 * t_sim:14.1f} {1e3 * t_prof:19.1f}")
 

@@ -11,35 +11,18 @@ from __future__ import annotations
 
 import argparse
 import json
-import time
-from dataclasses import replace
 
 import numpy as np
-
-from highfi.green import PRODUCTION_GREEN, compute_green_function
-from highfi.mesh import PRODUCTION_SPEC
-from highfi.pipeline import run
-from highfi.road import Hump
-from highfi.scenario import Scenario
-from highfi.soil import DUCARNE2017
+from _common import validation_case_row  # benchmarks/ sibling module
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--out", default="docs/convergence_dt.json")
     args = p.parse_args()
-    mesh = replace(PRODUCTION_SPEC, x_range_m=(-6.0, 6.0), margin_m=6.0, depth_m=15.0)
-    s = Scenario(Hump.default("flat-top"), 30 / 3.6)
     rows = {}
     for dt in (0.002, 0.001):
-        spec = replace(PRODUCTION_GREEN, mesh=mesh, dt_s=dt, duration_s=1.2, taper_m=2.0,
-                       x_by_reciprocity=False)  # "max" (= z here) only
-        t0 = time.perf_counter()
-        gf = compute_green_function(DUCARNE2017, spec)
-        res = run(s, green=gf)
-        rows[f"{dt:g}"] = {"n_dofs": gf.meta["n_dofs"], "seconds": time.perf_counter() - t0,
-                           **{f"{k}_{d}m_mm_s": 1e3 * float(getattr(res, k)["max"][d - 2])
-                              for k in ("ppv_m_s", "kbf_max_m_s") for d in (8, 24)}}
+        rows[f"{dt:g}"] = validation_case_row(dt_s=dt)
         print(dt, rows[f"{dt:g}"], flush=True)
     a, b = rows["0.002"], rows["0.001"]
     change = {k: a[k] / b[k] - 1 for k in a if k.endswith("mm_s")}

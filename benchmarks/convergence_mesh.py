@@ -13,17 +13,8 @@ from __future__ import annotations
 
 import argparse
 import json
-import time
-from dataclasses import replace
 
-from highfi.green import PRODUCTION_GREEN, compute_green_function
-from highfi.mesh import PRODUCTION_SPEC
-from highfi.pipeline import run
-from highfi.road import Hump
-from highfi.scenario import Scenario
-from highfi.soil import DUCARNE2017
-
-KEYS = ("ppv_m_s", "kbf_max_m_s")
+from _common import validation_case_row  # benchmarks/ sibling module
 
 
 def main() -> None:
@@ -32,19 +23,9 @@ def main() -> None:
     p.add_argument("--out", default="docs/convergence_mesh.json")
     args = p.parse_args()
     hs = [float(h) for h in args.hs.split(",")]
-    s = Scenario(Hump.default("flat-top"), 30 / 3.6)
     rows = {}
     for h in hs:
-        mesh = replace(PRODUCTION_SPEC, h_m=h, x_range_m=(-6.0, 6.0), margin_m=6.0,
-                       depth_m=15.0)
-        spec = replace(PRODUCTION_GREEN, mesh=mesh, duration_s=1.2, taper_m=2.0,
-                       x_by_reciprocity=False)  # "max" (= z here) only
-        t0 = time.perf_counter()
-        gf = compute_green_function(DUCARNE2017, spec)
-        res = run(s, green=gf)
-        rows[f"{h:.4g}"] = {"n_dofs": gf.meta["n_dofs"], "seconds": time.perf_counter() - t0,
-                            **{f"{k}_{d}m_mm_s": 1e3 * float(getattr(res, k)["max"][d - 2])
-                               for k in KEYS for d in (8, 24)}}
+        rows[f"{h:.4g}"] = validation_case_row(h_m=h)
         print(f"h = {h:.4g} m", rows[f"{h:.4g}"], flush=True)
     ref = rows[f"{hs[-1]:.4g}"]
     change = {h: {k: r[k] / ref[k] - 1 for k in r if k.endswith("mm_s")}

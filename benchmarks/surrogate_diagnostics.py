@@ -25,6 +25,7 @@ import numpy as np
 from highfi.pipeline import get_green, scenario_loads
 from highfi.road import Hump
 from highfi.scenario import Scenario
+from highfi.vehicle import get_vehicle
 from surrogate import domain
 from surrogate.config import TrainConfig
 from surrogate.dataset import arrays, load_dataset
@@ -38,10 +39,12 @@ def median_error(model, shape_idx, cont, y) -> float:
 
 
 def lowest_contact_ratio(shape: str, cont_row: np.ndarray, gf) -> float:
+    """Lowest contact force over the static one, of either axle (0: a wheel lifts off)."""
     h, length, v, tf = cont_row
-    loads = scenario_loads(Scenario(Hump(shape, h, length), v, tf), gf)
-    f = loads.force_n
-    return float(min(f[0].min() / np.median(f[0]), f[1].min() / np.median(f[1])))
+    s = Scenario(Hump(shape, h, length), v, tf)
+    f = scenario_loads(s, gf).force_n
+    static = get_vehicle(s.vehicle).static_axle_loads_n
+    return float(min(f[0].min() / static[0], f[1].min() / static[1]))
 
 
 def main() -> None:

@@ -706,8 +706,8 @@ def newmark_steps(system: NewmarkSystem, loads: LoadSpec, n_steps: int,
     u = np.zeros(shape)
     v = np.zeros(shape)
     a = np.zeros(shape)
-    buf = np.zeros(ndof)
-    zeros = np.zeros(shape)
+    buf = np.zeros(ndof) if columns is None else None
+    zeros = None if columns is None else np.zeros(shape)
     if output_dofs is not None:
         od = np.asarray(output_dofs, dtype=np.int64)
         valid = od >= 0
