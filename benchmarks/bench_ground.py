@@ -1,14 +1,16 @@
 """Benchmarks of the 3D ground model (not timed tests): run by hand, numbers in docs/ground.md.
 
-    python benchmarks/bench_ground.py solvers [--spec production|medium|small]
+    python benchmarks/bench_ground.py solvers [--spec production|medium|small|quarter]
                                               [--solvers pardiso,superlu] [--steps 20]
+                                              [--single] [--rhs 23]
     python benchmarks/bench_ground.py assembly [--elements 20000]
     python benchmarks/bench_ground.py lamb [--h 0.5] [--fp 12] [--mass mixed,consistent]
     python benchmarks/bench_ground.py convergence [--hs 1,0.5,0.333333333333,0.25]
 
 * ``solvers``: for each solver, in its own subprocess (so peak memory is per solver):
   DOFs, assembly, K_eff factorisation, time per Newmark step (two mat-vecs + one solve),
-  factor non-zeros and peak resident memory.
+  factor non-zeros and peak resident memory; ``--single`` adds PARDISO in single
+  precision, ``--rhs 23`` times steps with 23 right-hand sides (the x-by-reciprocity run).
 * ``assembly``: generic scikit-fem vector-Hex1 assembly versus the fast box assembly.
 * ``lamb``: Lamb's problem at 4-24 m (the DESIGN 3.5 probe set-up: c_S = 100 m/s,
   nu = 1/4, 12 Hz Ricker, h = 0.5 m, dt = 1 ms) against highfi.lamb: peak error, time of
@@ -61,27 +63,39 @@ def _rss_gb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024**2
 
 
-def worker(spec_name: str, solver: str, steps: int, dt: float, mtype: int | None) -> dict:
+def worker(spec_name: str, solver: str, steps: int, dt: float, mtype: int | None,
+           precision: str = "double", nrhs: int = 1) -> dict:
     spec = SPECS[spec_name]
     t0 = time.perf_counter()
     mesh = build_mesh(DUCARNE2017, spec)
     model = model_from_mesh(mesh)
     t1 = time.perf_counter()
     opts = {} if mtype is None else {"mtype": mtype}
+    if precision != "double":
+        opts["precision"] = precision
     system = newmark_system(model, dt, solver, **opts)
     t2 = time.perf_counter()
     node = mesh.node_at(0.0, 1.0, 0.0)
     dof = model.dofs([node], 2)
-
-    def loads(n):
-        return (dof, [-1e4]) if n == 0 else None
-
     rec = model.dofs(mesh.receiver_nodes([2, 3]), 2)
+    if nrhs == 1:
+        def loads(n):
+            return (dof, [-1e4]) if n == 0 else None
+        columns = None
+    else:  # the x run of the Green's functions: one impulse per right-hand side
+        first = np.zeros((model.n_dofs, nrhs))
+        first[model.dofs(mesh.receiver_nodes(range(2, 2 + nrhs)), 2), np.arange(nrhs)] = 1.0
+
+        def loads(n):
+            return first if n == 0 else None
+        columns = nrhs
     t3 = time.perf_counter()
-    for _ in newmark_steps(system, loads, steps, rec):
+    for _ in newmark_steps(system, loads, steps, rec, columns=columns):
         pass
     t4 = time.perf_counter()
-    return {"spec": spec_name, "solver": solver + (f"(mtype {mtype})" if mtype else ""),
+    name = solver + (f"(mtype {mtype})" if mtype else "") + (
+        f" {precision}" if precision != "double" else "") + (f" x{nrhs}" if nrhs > 1 else "")
+    return {"spec": spec_name, "solver": name, "nrhs": nrhs,
             "n_dofs": model.n_dofs, "nnz": int(model.K.nnz), "assembly_s": t1 - t0,
             "factorize_s": t2 - t1, "per_step_s": (t4 - t3) / steps,
             "factor_nnz": int(getattr(system.factor, "factor_nnz", -1)),
@@ -95,12 +109,14 @@ def bench_solvers(args) -> None:
     print(f"spec {args.spec}: {est}")
     rows = []
     for s in solvers:
-        mtypes = [None]
+        variants = [(None, "double")]
         if s == "pardiso" and args.pardiso_unsymmetric:
-            mtypes.append(11)
-        for mt in mtypes:
+            variants.append((11, "double"))
+        if s == "pardiso" and args.single:
+            variants.append((None, "single"))
+        for mt, prec in variants:
             cmd = [sys.executable, __file__, "_worker", args.spec, s, str(args.steps),
-                   str(args.dt), str(mt or 0)]
+                   str(args.dt), str(mt or 0), prec, str(args.rhs)]
             t0 = time.perf_counter()
             p = subprocess.run(cmd, capture_output=True, text=True, env=os.environ.copy())
             if p.returncode != 0:
@@ -211,8 +227,9 @@ def bench_convergence(args) -> None:
 def main(argv=None) -> None:
     argv = sys.argv[1:] if argv is None else argv
     if argv and argv[0] == "_worker":
-        spec, solver, steps, dt, mt = argv[1:6]
-        print(json.dumps(worker(spec, solver, int(steps), float(dt), int(mt) or None)))
+        spec, solver, steps, dt, mt, prec, nrhs = argv[1:8]
+        print(json.dumps(worker(spec, solver, int(steps), float(dt), int(mt) or None, prec,
+                                int(nrhs))))
         return
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -224,6 +241,10 @@ def main(argv=None) -> None:
     s.add_argument("--dt", type=float, default=0.0025)
     s.add_argument("--pardiso-unsymmetric", action="store_true",
                    help="also run PARDISO with mtype 11 (full unsymmetric matrix)")
+    s.add_argument("--single", action="store_true",
+                   help="also run PARDISO in single precision (iparm[27] = 1)")
+    s.add_argument("--rhs", type=int, default=1,
+                   help="right-hand sides per step (23: the x run of the Green's functions)")
     a = sub.add_parser("assembly")
     a.add_argument("--elements", type=int, default=20000)
     la = sub.add_parser("lamb")

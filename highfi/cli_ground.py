@@ -50,6 +50,8 @@ def run_green(args: argparse.Namespace) -> int:
     if args.duration_s is not None:
         spec = replace(spec, duration_s=check_range("--duration-s", args.duration_s, 0.1, 20,
                                                     "s"))
+    if args.precision is not None:
+        spec = replace(spec, precision=args.precision)
     out = Path(args.out) if args.out else green_path(soil.id)
     limit = check_range("--max-memory-gb", args.max_memory_gb, 0.1, 1e4, "GB") * 2**30
     est = estimate_memory(soil, spec.quarter_mesh)
@@ -71,12 +73,17 @@ def run_verify_lamb(args: argparse.Namespace) -> int:
     from highfi.verify import LAMB_FULL, LAMB_QUICK, lamb_check
 
     config = LAMB_QUICK if args.quick else LAMB_FULL
+    if args.h_m is not None:
+        check_range("--h-m", args.h_m, 0.05, 1.0, "m")
+        config = replace(config, h_m=args.h_m)
     res = lamb_check(config, args.out, progress=_tqdm_progress("Lamb's problem"))
     if args.json:
         print(json.dumps(res, indent=2))
         return 0
-    print(f"Lamb's problem: {res['n_dofs']} DOF, h = {res['h_m']:g} m, dt = {res['dt_s']:g} s,"
-          f" Ricker {config.peak_frequency_hz:g} Hz")
+    print(f"Lamb's problem: {res['n_dofs']} DOF, h = {res['h_m']:g} m "
+          f"({res['elements_per_shear_wavelength_at_f_max']:.1f} elements per shear wavelength"
+          f" at {res['f_max_hz']:g} Hz), dt = {res['dt_s']:g} s, Ricker "
+          f"{config.peak_frequency_hz:g} Hz")
     print(f"{'r [m]':>6} {'peak FE':>10} {'peak exact':>11} {'error':>7} {'t_pk FE':>8}"
           f" {'t_pk ex':>8} {'corr':>6} {'reflect':>8}")
     for r in res["distances"]:
@@ -117,6 +124,9 @@ def add_parser(sub) -> None:
                    help="mesh and time-step spec (production, or a small test mesh)")
     p.add_argument("--duration-s", type=float, default=None,
                    help="length of the recorded impulse response in s (spec default)")
+    p.add_argument("--precision", choices=("single", "double", "auto"), default=None,
+                   help="of the sparse factorisation (default auto: single with PARDISO, "
+                        "else double)")
     p.add_argument("--max-memory-gb", type=float, default=12.0,
                    help="refuse a model whose estimated peak memory exceeds this (GB)")
     p.set_defaults(func=run_green)
@@ -127,6 +137,9 @@ def add_parser(sub) -> None:
     lamb.add_argument("--out", default=None, help="directory for lamb.npz, lamb.json, lamb.png")
     lamb.add_argument("--quick", action="store_true", help="small, coarse version (seconds)")
     lamb.add_argument("--json", action="store_true", help="print the results as JSON")
+    lamb.add_argument("--h-m", type=float, default=None,
+                      help="horizontal element size in m, dividing 1 m (default: what the "
+                           "production rule gives the Lamb soil, 1/3 m)")
     lamb.set_defaults(func=run_verify_lamb)
     sp = vs.add_parser("superposition", help="Green's functions against the direct FE run")
     sp.add_argument("--soil", default="ducarne2017", help="built-in soil id or a TOML file")

@@ -49,7 +49,7 @@ import numpy as np
 from scipy import fft as sfft
 
 from highfi import __version__
-from highfi.errors import InputError, check_range
+from highfi.errors import InputError, check_choice, check_range
 from highfi.mesh import (
     PRODUCTION_SPEC,
     TEST_SPEC,
@@ -73,7 +73,9 @@ class GreenSpec:
     ``dt_s`` Newmark step (s); ``duration_s`` length of the recorded impulse response (s);
     ``taper_m`` length of the cosine taper of the loads at both path ends (m).
     ``x_by_reciprocity``: take the x component from a second run instead of from
-    translation (see :func:`compute_green_function`).
+    translation (see :func:`compute_green_function`). ``precision``: of the sparse
+    factorisation and solves: "double", "single" (PARDISO only: 1.6x faster solves,
+    docs/ground.md section 6) or "auto" (single with PARDISO, else double).
     """
 
     mesh: MeshSpec = PRODUCTION_SPEC
@@ -85,6 +87,7 @@ class GreenSpec:
     solver: str = "auto"
     mass: str = "mixed"
     x_by_reciprocity: bool = False
+    precision: str = "double"
 
     def __post_init__(self) -> None:
         x0, x1 = self.mesh.x_range_m
@@ -94,6 +97,7 @@ class GreenSpec:
         check_range("dt_s", self.dt_s, 1e-4, 0.01, "s")
         check_range("duration_s", self.duration_s, 10 * self.dt_s, 20.0, "s")
         check_range("taper_m", self.taper_m, 0.0, x1, "m")
+        check_choice("precision", self.precision, ("double", "single", "auto"))
 
     @property
     def path_half_length_m(self) -> float:
@@ -110,8 +114,9 @@ class GreenSpec:
 
 #: Production spec of the seed's soil: h = 0.5 m (f_max 30 Hz at 7 points per shortest shear
 #: wavelength), path |x| <= 12 m, dt = 2 ms, impulse response recorded for 1.5 s; the x
-#: component by reciprocity (exact for every path node, 23 more right-hand sides).
-PRODUCTION_GREEN = GreenSpec(x_by_reciprocity=True)
+#: component by reciprocity (exact for every path node, 23 more right-hand sides); PARDISO
+#: in single precision where it is installed (kernels equal the double ones to ~1e-5).
+PRODUCTION_GREEN = GreenSpec(x_by_reciprocity=True, precision="auto")
 
 #: Elements per shortest shear wavelength at 30 Hz that :func:`production_green` asks of the
 #: horizontal spacing (N = 7.07 for ducarne2017 at h = 1/2 m; Bloch phase-speed error of
@@ -295,7 +300,7 @@ def compute_green_function(soil: Soil, spec: GreenSpec = PRODUCTION_GREEN, *,
     mesh = build_mesh(soil, qspec)
     model = model_from_mesh(mesh, mass=spec.mass)
     t1 = time.perf_counter()
-    system = newmark_system(model, spec.dt_s, spec.solver)
+    system = newmark_system(model, spec.dt_s, spec.solver, precision=spec.precision)
     t2 = time.perf_counter()
     h = mesh.h_m
     n_xi = int(round(spec.path_half_length_m / h)) + 1
@@ -314,6 +319,7 @@ def compute_green_function(soil: Soil, spec: GreenSpec = PRODUCTION_GREEN, *,
     timings = {"assembly": t1 - t0, "factorize": t2 - t1, "steps": t3 - t2,
                "per_step": (t3 - t2) / spec.n_steps}
     n_dofs, solver_name = int(model.n_dofs), system.solver
+    solver_precision = system.factor.precision
     del system, model  # free the factor before a second one is made
     if spec.x_by_reciprocity:
         x_progress = None if progress is None else (
@@ -328,6 +334,7 @@ def compute_green_function(soil: Soil, spec: GreenSpec = PRODUCTION_GREEN, *,
         "h_m": float(h),
         "n_dofs": n_dofs,
         "solver": solver_name,
+        "solver_precision": solver_precision,
         "x_component": "reciprocity" if spec.x_by_reciprocity else "translation",
         "timings_s": timings,
         "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
@@ -354,7 +361,7 @@ def _x_by_reciprocity(mesh, spec: GreenSpec, xi: np.ndarray, dist: np.ndarray,
     t0 = time.perf_counter()
     model = model_from_mesh(mesh, mass=spec.mass, antisymmetric_faces=("x_min",))
     t1 = time.perf_counter()
-    system = newmark_system(model, spec.dt_s, spec.solver)
+    system = newmark_system(model, spec.dt_s, spec.solver, precision=spec.precision)
     t2 = time.perf_counter()
     rec = model.dofs([mesh.node_at(0.0, d, 0.0) for d in dist], 0)
     path = model.dofs([mesh.node_at(x, spec.wheel_track_y_m, 0.0) for x in xi], 2)

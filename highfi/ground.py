@@ -474,12 +474,22 @@ class _PardisoFactor:
     """MKL PARDISO (through pypardiso's library handle), factorised once.
 
     Calls the solve phase (33) directly on cached 1-based index arrays, so a step costs
-    only the triangular solves (pypardiso's ``solve`` re-checks/hashes the matrix)."""
+    only the triangular solves (pypardiso's ``solve`` re-checks/hashes the matrix).
+
+    ``precision="single"`` factorises and solves in float32 (``iparm[27] = 1``): half the
+    factor memory, 1.6x faster solves on the production quarter model (docs/ground.md
+    section 6). Right-hand sides and solutions stay float64 at the interface; each solve
+    then carries a relative error of a few 1e-6 (K_eff of a Newmark step is mass-dominated
+    and well conditioned)."""
 
     name = "pardiso"
 
-    def __init__(self, A: sp.spmatrix, mtype: int = 2):
+    def __init__(self, A: sp.spmatrix, mtype: int = 2, precision: str = "double"):
         import pypardiso
+
+        check_choice("precision", precision, ("double", "single"))
+        self.precision = precision
+        self._dtype = np.float32 if precision == "single" else np.float64
 
         self._ps = pypardiso.PyPardisoSolver(mtype=mtype)
         self._fn = self._ps._mkl_pardiso
@@ -489,7 +499,7 @@ class _PardisoFactor:
         A.sort_indices()
         self.n = A.shape[0]
         self.mtype = mtype
-        self._a = np.ascontiguousarray(A.data, dtype=np.float64)
+        self._a = np.ascontiguousarray(A.data, dtype=self._dtype)
         self._ia = (A.indptr + 1).astype(np.int32)
         self._ja = (A.indices + 1).astype(np.int32)
         # Explicit parameters (iparm[0] = 1). With iparm[0] = 0 ("all defaults", what
@@ -503,11 +513,12 @@ class _PardisoFactor:
         ip[7] = 0    # no iterative refinement (only on perturbed pivots)
         ip[9] = 8    # pivot perturbation 1e-8
         ip[17] = -1  # report the number of factor non-zeros
+        ip[27] = 1 if precision == "single" else 0
         self._iparm = ip
         self._pt = self._ps.pt
         self._perm = np.zeros(0, dtype=np.int32)
-        self._x = np.zeros(self.n)
-        self._call(12, np.zeros(self.n))
+        self._x = np.zeros(self.n, dtype=self._dtype)
+        self._call(12, np.zeros(self.n, dtype=self._dtype))
         self.factor_nnz = int(self._iparm[17])
         self.peak_memory_kb = int(max(self._iparm[14], self._iparm[15] + self._iparm[16]))
 
@@ -515,7 +526,7 @@ class _PardisoFactor:
               x: np.ndarray | None = None) -> np.ndarray:
         err = ctypes.c_int32(0)
         i32 = ctypes.POINTER(ctypes.c_int32)
-        f64 = ctypes.POINTER(ctypes.c_double)
+        f64 = ctypes.POINTER(ctypes.c_double)  # float32 buffers when iparm[27] = 1
         x = self._x if x is None else x
         self._fn(self._pt.ctypes.data_as(ctypes.POINTER(self._ps._pt_type[0])),
                  ctypes.byref(ctypes.c_int32(1)), ctypes.byref(ctypes.c_int32(1)),
@@ -530,24 +541,26 @@ class _PardisoFactor:
         return x
 
     def solve(self, b: np.ndarray) -> np.ndarray:
-        """x with A x = b, for b of shape (n,) or (n, k) (k right-hand sides at once)."""
+        """x with A x = b, for b of shape (n,) or (n, k) (k right-hand sides at once);
+        float64 in and out in either precision."""
         if b.ndim == 2:
-            bt = np.ascontiguousarray(b.T, dtype=np.float64)  # column-major (n, k)
+            bt = np.ascontiguousarray(b.T, dtype=self._dtype)  # column-major (n, k)
             xt = np.empty_like(bt)
             self._call(33, bt, nrhs=bt.shape[0], x=xt)
-            return xt.T
-        b = np.ascontiguousarray(b, dtype=np.float64)
-        return self._call(33, b).copy()
+            return xt.T.astype(np.float64, copy=False)
+        b = np.ascontiguousarray(b, dtype=self._dtype)
+        return self._call(33, b).astype(np.float64)  # a copy in either precision
 
     def __del__(self):
         try:
-            self._call(-1, np.zeros(self.n))
+            self._call(-1, np.zeros(self.n, dtype=self._dtype))
         except Exception:  # noqa: BLE001  (interpreter shutdown)
             pass
 
 
 class _SuperLUFactor:
     name = "superlu"
+    precision = "double"
 
     def __init__(self, A: sp.spmatrix, permc_spec: str = "MMD_AT_PLUS_A"):
         from scipy.sparse.linalg import splu
@@ -562,6 +575,7 @@ class _SuperLUFactor:
 
 class _UmfpackFactor:
     name = "umfpack"
+    precision = "double"
 
     def __init__(self, A: sp.spmatrix):
         import scikits.umfpack  # noqa: F401  (only to fail early if absent)
@@ -601,12 +615,20 @@ def factorize(A: sp.spmatrix, solver: str = "auto", **options):
     definite, given the upper triangle only, as PARDISO requires for symmetric types;
     11 = unsymmetric, twice the memory and 2.6x the factorisation time. An earlier probe
     crashed with mtype 2, most likely by passing the full matrix), ``permc_spec``
-    (SuperLU)."""
+    (SuperLU), ``precision`` ("double"; "single": PARDISO only; "auto": single with
+    PARDISO, else double). The factor's ``precision`` attribute says which was used."""
     check_choice("solver", solver, SOLVER_CHOICES)
     if solver == "auto":
         solver = available_solvers()[0]
+    precision = check_choice("precision", options.pop("precision", "double"),
+                             ("double", "single", "auto"))
+    if precision == "auto":
+        precision = "single" if solver == "pardiso" else "double"
+    if solver != "pardiso" and precision != "double":
+        raise InputError(f"precision = 'single' needs solver = 'pardiso' (got {solver!r}, "
+                         "which solves in double precision only)")
     if solver == "pardiso":
-        return _PardisoFactor(A, **options)
+        return _PardisoFactor(A, precision=precision, **options)
     if solver == "umfpack":
         return _UmfpackFactor(A)
     return _SuperLUFactor(A, **options)
@@ -1067,7 +1089,9 @@ def lamb_fe_run(*, h_m: float = 0.5, peak_frequency_hz: float = 8.0,
                 distances_m=(4.0, 6.0, 8.0), dt_s: float = 0.002, duration_s: float = 0.4,
                 c_s_m_s: float = 100.0, poisson_ratio: float = 0.25,
                 density_kg_m3: float = 2000.0, extent_m: float | None = None,
+                x_extent_m: float | None = None,
                 margin_m: float = 4.0, depth_m: float | None = None,
+                max_size_factor: float = 4.0, absorbing_beta_s: float = 0.0,
                 deep_grading_from_m: float | None = None, mass: str = "mixed",
                 volumetric: str = "selective", solver: str = "auto",
                 load_amplitude_n: float = 1e3, progress=None) -> LambRun:
@@ -1075,7 +1099,8 @@ def lamb_fe_run(*, h_m: float = 0.5, peak_frequency_hz: float = 8.0,
 
     Homogeneous undamped half-space, symmetry on x = 0 and y = 0, Lysmer dashpots on the
     other faces; receivers on the y axis (x = 0). The total load ``-F ricker(t)`` is applied
-    as F/4 on the quarter model's origin node."""
+    as F/4 on the quarter model's origin node. ``extent_m``: uniform y range (and x range
+    unless ``x_extent_m`` is given; the receivers lie on the y axis, so x may be shorter)."""
     from highfi.lamb import ricker
     from highfi.soil import Layer
 
@@ -1086,9 +1111,11 @@ def lamb_fe_run(*, h_m: float = 0.5, peak_frequency_hz: float = 8.0,
     dist = np.asarray(distances_m, dtype=float)
     extent = float(extent_m if extent_m is not None else dist.max() + 2.0)
     depth = float(depth_m if depth_m is not None else extent)
-    spec = MeshSpec(f_max_hz=2.5 * peak_frequency_hz, h_m=h_m, x_range_m=(0.0, extent),
+    x_extent = float(x_extent_m if x_extent_m is not None else extent)
+    spec = MeshSpec(f_max_hz=2.5 * peak_frequency_hz, h_m=h_m, x_range_m=(0.0, x_extent),
                     y_max_m=extent, margin_m=margin_m, depth_m=depth, symmetric_x=True,
-                    deep_grading_from_m=deep_grading_from_m)
+                    deep_grading_from_m=deep_grading_from_m, max_size_factor=max_size_factor,
+                    absorbing_beta_s=absorbing_beta_s)
     t0 = time.perf_counter()
     mesh = build_mesh(soil, spec)
     model = model_from_mesh(mesh, mass=mass, volumetric=volumetric)

@@ -42,7 +42,7 @@ gives +1.1..+2.6 % at N = 8 and the lumped mass -4.0..-2.6 %.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import cached_property
 
 import numpy as np
@@ -85,6 +85,11 @@ class MeshSpec:
     (must cover the receivers). ``margin_m``: graded region between the uniform regions and
     the absorbing x and y faces. ``depth_m``: depth of the absorbing bottom face.
     ``h_m`` overrides the spacing given by the element-size rule (it must divide 1 m).
+    ``absorbing_beta_s`` > 0 makes the graded margins an absorbing layer: extra
+    stiffness-proportional damping rising as s^2 from 0 at the uniform region to
+    ``absorbing_beta_s`` at the absorbing faces (s = normalised position across the margin;
+    below ``deep_grading_from_m`` also towards the bottom), in ``absorbing_levels`` steps
+    (each a damped copy of the layer's material).
     """
 
     f_max_hz: float = 30.0
@@ -99,6 +104,8 @@ class MeshSpec:
     max_size_factor: float = 4.0
     symmetric_x: bool = False
     deep_grading_from_m: float | None = None
+    absorbing_beta_s: float = 0.0
+    absorbing_levels: int = 8
 
     def __post_init__(self) -> None:
         check_range("f_max_hz", self.f_max_hz, 0.0, 1000.0, "Hz", lo_open=True)
@@ -124,6 +131,8 @@ class MeshSpec:
         if self.deep_grading_from_m is not None:
             check_range("deep_grading_from_m", self.deep_grading_from_m, 0.0, self.depth_m,
                         "m")
+        check_range("absorbing_beta_s", self.absorbing_beta_s, 0.0, 0.5, "s")
+        check_range("absorbing_levels", self.absorbing_levels, 1, 64, "")
 
 
 #: Production mesh of the seed soil: h = 1/2 m (rule N = 8 at 26.5 Hz for c_S = 106 m/s;
@@ -262,8 +271,8 @@ class GroundMesh:
 
     ``p`` (3, n_nodes), ``t`` (8, n_elements) in skfem's MeshHex local order;
     node index = ix + nx (iy + ny iz), element index = ex + (nx-1) (ey + (ny-1) ez);
-    ``element_material`` indexes ``materials`` (= ``soil.all_materials``: soil layers then
-    road layers).
+    ``element_material`` indexes ``materials`` (``soil.all_materials``: soil layers then
+    road layers, then ``extra_materials``: the damped copies of an absorbing margin).
     """
 
     soil: Soil
@@ -276,10 +285,11 @@ class GroundMesh:
     t: np.ndarray
     element_material: np.ndarray
     faces: dict[str, BoxFaces] = field(repr=False)
+    extra_materials: tuple = ()
 
     @property
     def materials(self):
-        return self.soil.all_materials
+        return self.soil.all_materials + self.extra_materials
 
     @property
     def shape(self) -> tuple[int, int, int]:
@@ -437,8 +447,42 @@ def mesh_from_coordinates(soil: Soil, x, y, z, *, spec: MeshSpec | None = None,
         mat[in_road] = len(soil.layers) + np.searchsorted(road_d, depth[in_road])
     faces = {name: _faces((nx, ny, nz), x, y, z, name)
              for name in ("x_min", "x_max", "y_min", "y_max", "bottom", "surface")}
+    extra: tuple = ()
+    if spec.absorbing_beta_s > 0.0:
+        xc = 0.5 * (x[ex] + x[ex + 1])
+        s = absorbing_position(spec, float(h_m), xc, yc, depth)
+        mat, extra = _absorbing_materials(soil.all_materials, mat, s, spec)
     return GroundMesh(soil=soil, spec=spec, h_m=float(h_m), x=x, y=y, z=z, p=p,
-                      t=t.astype(np.int64), element_material=mat, faces=faces)
+                      t=t.astype(np.int64), element_material=mat, faces=faces,
+                      extra_materials=extra)
+
+
+def absorbing_position(spec: MeshSpec, h: float, xc, yc, depth) -> np.ndarray:
+    """Normalised position s in [0, 1] of points across the absorbing margin: 0 inside the
+    uniform region, 1 at the absorbing faces (the largest over x, y and, below
+    ``deep_grading_from_m``, depth)."""
+    x0 = math.floor(spec.x_range_m[0] / h + 1e-9) * h
+    x1 = math.ceil(spec.x_range_m[1] / h - 1e-9) * h
+    y1 = math.ceil(spec.y_max_m / h - 1e-9) * h
+    m = max(spec.margin_m, 1e-12)
+    sx = np.maximum(np.asarray(xc) - x1, 0.0 if spec.symmetric_x else x0 - np.asarray(xc))
+    s = np.maximum(sx, np.asarray(yc) - y1) / m
+    if spec.deep_grading_from_m is not None and spec.depth_m > spec.deep_grading_from_m:
+        d0 = spec.deep_grading_from_m
+        s = np.maximum(s, (np.asarray(depth) - d0) / (spec.depth_m - d0))
+    return np.clip(s, 0.0, 1.0)
+
+
+def _absorbing_materials(base: tuple, mat: np.ndarray, s: np.ndarray, spec: MeshSpec):
+    """Element materials with the absorbing margin's damping: level round(L s^2) of L adds
+    level / L * absorbing_beta_s to the layer's beta (a damped copy per level and layer)."""
+    L = int(spec.absorbing_levels)
+    level = np.rint(L * s**2).astype(np.int64)
+    extra = tuple(
+        replace(m, name=f"{m.name} (absorbing {lv}/{L})",
+                damping_beta_s=m.damping_beta_s + spec.absorbing_beta_s * lv / L)
+        for lv in range(1, L + 1) for m in base)
+    return mat + level * len(base), extra
 
 
 # ------------------------------------------------------------------- memory estimate

@@ -2,9 +2,13 @@
 
 ``lamb_check``: homogeneous half-space (nu = 1/4, c_S = 100 m/s, rho = 2000 kg/m3, no
 damping), vertical Ricker point load at the origin of the quarter model, surface vertical
-velocity at 4-24 m against the closed form of highfi.lamb (Pekeris 1955). The mesh uses
-the production element size h = 0.5 m (the rule of highfi.mesh) and the production time
-step; the Ricker peak is f_max / 2.5 = 12 Hz, so its spectrum reaches the mesh's f_max.
+velocity at 4-24 m against the closed form of highfi.lamb (Pekeris 1955). The horizontal
+element size is the one the production rule gives this soil (:func:`lamb_h_m`, the rule
+of :func:`highfi.green.production_green`: the coarsest divisor of 1 m with at least 7
+elements per shear wavelength at 30 Hz, h = 1/3 m for c_S = 100 m/s), the time step is the
+production one; the Ricker peak is f_max / 2.5 = 12 Hz, so its spectrum reaches f_max.
+``LambConfig(h_m=0.5)`` runs the coarser mesh the rule gives the seed's soil (N = 6.7 here,
+7.1 there; docs/ground.md section 8).
 
 ``superposition_check``: one vehicle crossing through the Green's function and through
 the direct moving-load FE run on the same mesh; the largest relative PPV difference.
@@ -30,20 +34,45 @@ C_P, C_R = C_S * np.sqrt(3.0), 0.9194 * C_S
 
 @dataclass(frozen=True)
 class LambConfig:
-    h_m: float = 0.5
+    """Lamb's problem run (SI units). ``h_m`` None: :func:`lamb_h_m` (the production rule).
+    ``extent_m``: uniform y range (receivers on the y axis); ``x_extent_m``: uniform x range
+    (shorter: the receivers need the x face only far enough that its echo comes after the
+    direct pulse; 16 m gave the same peaks as 26 m to 0.01 %); ``deep_grading_from_m``:
+    below this depth the elements grow to 4 h (body waves going down are not resolved)."""
+
+    h_m: float | None = None
     peak_frequency_hz: float = 12.0
     distances_m: tuple[float, ...] = LAMB_DISTANCES_M
     dt_s: float = 0.002
     duration_s: float = 0.7
     extent_m: float = 26.0
+    x_extent_m: float | None = 16.0
     margin_m: float = 10.0
     depth_m: float = 25.0
+    deep_grading_from_m: float | None = 8.0
 
 
 LAMB_FULL = LambConfig()
 #: Coarse and small: seconds. Receivers at 4 and 8 m only.
 LAMB_QUICK = LambConfig(h_m=0.5, peak_frequency_hz=8.0, distances_m=(4.0, 8.0), dt_s=0.0025,
-                        duration_s=0.35, extent_m=9.0, margin_m=3.0, depth_m=8.0)
+                        duration_s=0.35, extent_m=9.0, x_extent_m=None, margin_m=3.0,
+                        depth_m=8.0, deep_grading_from_m=None)
+
+
+def lamb_soil() -> Soil:
+    """The homogeneous half-space of the check (c_S = 100 m/s, nu = 1/4, 2000 kg/m3)."""
+    from highfi.soil import Layer
+
+    mu = RHO * C_S**2
+    return Soil("lamb", "Lamb half-space",
+                (Layer("half-space", float("inf"), 2.0 * mu * (1.0 + NU), NU, RHO, 0.0),))
+
+
+def lamb_h_m() -> float:
+    """Horizontal element size the production rule gives the Lamb half-space (1/3 m)."""
+    from highfi.green import production_green
+
+    return float(production_green(lamb_soil()).mesh.h_m)
 
 
 def lamb_check(config: LambConfig = LAMB_FULL, out_dir: str | Path | None = None,
@@ -51,11 +80,14 @@ def lamb_check(config: LambConfig = LAMB_FULL, out_dir: str | Path | None = None
     """Run Lamb's problem; return per-distance errors and write ``DIR/lamb.npz``."""
     from highfi.ground import lamb_fe_run
 
-    run = lamb_fe_run(h_m=config.h_m, peak_frequency_hz=config.peak_frequency_hz,
+    h = lamb_h_m() if config.h_m is None else float(config.h_m)
+    run = lamb_fe_run(h_m=h, peak_frequency_hz=config.peak_frequency_hz,
                       distances_m=config.distances_m, dt_s=config.dt_s,
                       duration_s=config.duration_s, c_s_m_s=C_S, poisson_ratio=NU,
-                      density_kg_m3=RHO, extent_m=config.extent_m, margin_m=config.margin_m,
-                      depth_m=config.depth_m, progress=progress)
+                      density_kg_m3=RHO, extent_m=config.extent_m,
+                      x_extent_m=config.x_extent_m, margin_m=config.margin_m,
+                      depth_m=config.depth_m, deep_grading_from_m=config.deep_grading_from_m,
+                      progress=progress)
     ref = run.reference()
     t = run.t_s
     dt = t[1] - t[0]
@@ -79,7 +111,9 @@ def lamb_check(config: LambConfig = LAMB_FULL, out_dir: str | Path | None = None
             "boundary_reflection": float(reflection),
             "t_p_s": float(t0 + r / C_P), "t_s_s": float(t0 + r / C_S), "t_r_s": float(t_r),
         })
-    summary = {"n_dofs": run.n_dofs, "h_m": run.h_m, "dt_s": float(dt),
+    f_max = 2.5 * config.peak_frequency_hz
+    summary = {"n_dofs": run.n_dofs, "h_m": run.h_m, "dt_s": float(dt), "f_max_hz": f_max,
+               "elements_per_shear_wavelength_at_f_max": float(C_S / (f_max * run.h_m)),
                "timings_s": run.timings_s, "config": config.__dict__, "distances": rows,
                "max_abs_peak_error": max(abs(r["peak_error"]) for r in rows),
                "min_correlation": min(r["correlation"] for r in rows),

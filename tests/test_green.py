@@ -148,3 +148,24 @@ def test_production_spec_follows_the_soil():
     h = production_green(soft).mesh.h_m
     assert h == pytest.approx(1 / 3)
     assert 95.0 / (h * 30.0) >= 7.0 > 95.0 / (0.5 * 30.0)
+
+
+def test_single_precision_green_function_equals_double():
+    """The single-precision factorisation (GreenSpec.precision) changes the kernels, both
+    runs (z impulse and x by reciprocity), by float32 round-off only: each solve carries a
+    relative error at float32 level and Newmark does not amplify it: measured 4.3e-5 of
+    the largest kernel value after 200 steps of 5 ms on this mesh; asserted 2e-4, far below
+    the 1 % the superposition must keep."""
+    pytest.importorskip("pypardiso")
+    from dataclasses import replace
+
+    from highfi.green import compute_green_function
+
+    spec = replace(TEST_GREEN, x_by_reciprocity=True, solver="pardiso")
+    double = compute_green_function(DUCARNE2017, spec)
+    single = compute_green_function(DUCARNE2017, replace(spec, precision="single"))
+    assert single.meta["solver_precision"] == "single"
+    assert double.meta["solver_precision"] == "double"
+    scale = np.abs(double.velocity).max(axis=(1, 2, 3))
+    diff = np.abs(single.velocity - double.velocity).max(axis=(1, 2, 3)) / scale
+    assert np.all(diff < 2e-4) and np.all(diff > 0), diff

@@ -499,6 +499,31 @@ def test_solvers_agree_on_many_right_hand_sides(mesh):
                                rtol=1e-12, atol=1e-20), (s, j)
 
 
+def test_single_precision_pardiso_solves_to_float32_accuracy(mesh):
+    """precision="single" (PARDISO iparm[27] = 1): float64 in and out, the residual of the
+    well-conditioned Newmark matrix at float32 level (a few 1e-7 relative; asserted 1e-5),
+    for one and for several right-hand sides; the double-only solvers refuse it."""
+    pytest.importorskip("pypardiso")
+    model = model_from_mesh(mesh)
+    dt = 0.005
+    keff = model.K + (2 / dt) * model.C + (4 / dt**2) * model.M
+    b = np.random.default_rng(4).standard_normal((model.n_dofs, 3))
+    single = newmark_system(model, dt, "pardiso", precision="single").factor
+    double = newmark_system(model, dt, "pardiso").factor
+    for rhs in (b[:, 0].copy(), b):
+        x = single.solve(rhs)
+        assert x.dtype == np.float64 and x.shape == rhs.shape
+        res = np.linalg.norm(keff @ x - rhs) / np.linalg.norm(rhs)
+        assert res < 1e-5, res
+        err = np.linalg.norm(x - double.solve(rhs)) / np.linalg.norm(x)
+        assert 1e-10 < err < 1e-5, err  # single, not silently double
+    assert single.precision == "single" and double.precision == "double"
+    assert newmark_system(model, dt, "pardiso", precision="auto").factor.precision == "single"
+    assert newmark_system(model, dt, "superlu", precision="auto").factor.precision == "double"
+    with pytest.raises(InputError, match="precision"):
+        newmark_system(model, dt, "superlu", precision="single")
+
+
 def test_multi_column_impulses_equal_single_runs_and_reciprocity(mesh):
     """impulse_responses (one multi-right-hand-side run) equals separate runs, and the
     discrete transfer is reciprocal: the response at DOF a to an impulse at DOF b equals
