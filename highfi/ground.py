@@ -1092,6 +1092,7 @@ def lamb_fe_run(*, h_m: float = 0.5, peak_frequency_hz: float = 8.0,
                 x_extent_m: float | None = None,
                 margin_m: float = 4.0, depth_m: float | None = None,
                 max_size_factor: float = 4.0, absorbing_beta_s: float = 0.0,
+                absorbing_width_m: float | None = None,
                 deep_grading_from_m: float | None = None, mass: str = "mixed",
                 volumetric: str = "selective", solver: str = "auto",
                 load_amplitude_n: float = 1e3, progress=None) -> LambRun:
@@ -1115,7 +1116,7 @@ def lamb_fe_run(*, h_m: float = 0.5, peak_frequency_hz: float = 8.0,
     spec = MeshSpec(f_max_hz=2.5 * peak_frequency_hz, h_m=h_m, x_range_m=(0.0, x_extent),
                     y_max_m=extent, margin_m=margin_m, depth_m=depth, symmetric_x=True,
                     deep_grading_from_m=deep_grading_from_m, max_size_factor=max_size_factor,
-                    absorbing_beta_s=absorbing_beta_s)
+                    absorbing_beta_s=absorbing_beta_s, absorbing_width_m=absorbing_width_m)
     t0 = time.perf_counter()
     mesh = build_mesh(soil, spec)
     model = model_from_mesh(mesh, mass=mass, volumetric=volumetric)

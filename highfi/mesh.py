@@ -87,9 +87,11 @@ class MeshSpec:
     ``h_m`` overrides the spacing given by the element-size rule (it must divide 1 m).
     ``absorbing_beta_s`` > 0 makes the graded margins an absorbing layer: extra
     stiffness-proportional damping rising as s^2 from 0 at the uniform region to
-    ``absorbing_beta_s`` at the absorbing faces (s = normalised position across the margin;
-    below ``deep_grading_from_m`` also towards the bottom), in ``absorbing_levels`` steps
-    (each a damped copy of the layer's material).
+    ``absorbing_beta_s`` at ``absorbing_width_m`` into the margin (None: the whole margin),
+    constant beyond (s = normalised position across the ramp; below
+    ``deep_grading_from_m`` also towards the bottom), in ``absorbing_levels`` steps (each a
+    damped copy of the layer's material). The ramp must lie where the elements still carry
+    the waves: graded elements too coarse for them reflect (docs/ground.md section 5).
     """
 
     f_max_hz: float = 30.0
@@ -105,6 +107,7 @@ class MeshSpec:
     symmetric_x: bool = False
     deep_grading_from_m: float | None = None
     absorbing_beta_s: float = 0.0
+    absorbing_width_m: float | None = None
     absorbing_levels: int = 8
 
     def __post_init__(self) -> None:
@@ -133,6 +136,9 @@ class MeshSpec:
                         "m")
         check_range("absorbing_beta_s", self.absorbing_beta_s, 0.0, 0.5, "s")
         check_range("absorbing_levels", self.absorbing_levels, 1, 64, "")
+        if self.absorbing_width_m is not None:
+            check_range("absorbing_width_m", self.absorbing_width_m, 0.0, self.margin_m, "m",
+                        lo_open=True)
 
 
 #: Production mesh of the seed soil: h = 1/2 m (rule N = 8 at 26.5 Hz for c_S = 106 m/s;
@@ -140,9 +146,14 @@ class MeshSpec:
 #: 30 m graded margins (elements up to 8 h = 4 m) to the x and y absorbing faces: with the
 #: near-incompressible deep layers the Lysmer faces must be far from the sources for the
 #: model to be translation invariant along x (docs/ground.md section 10; 10 m margins gave
-#: 34 % between Green's functions and the direct run in the x component).
+#: 34 % between Green's functions and the direct run in the x component). The first 10 m of
+#: the margins are an absorbing layer (stiffness-proportional damping rising to
+#: beta = 0.01 s, constant beyond): without it the graded elements, too coarse for the
+#: surface waves, sent 30-72 % of a Rayleigh pulse back to the receivers (Lamb's problem
+#: with this margin layout, docs/ground.md section 5); with it 1.6-4.1 %.
 PRODUCTION_SPEC = MeshSpec(f_max_hz=30.0, h_m=0.5, x_range_m=(-12.0, 12.0), y_max_m=25.0,
-                           margin_m=30.0, depth_m=25.0, max_size_factor=8.0)
+                           margin_m=30.0, depth_m=25.0, max_size_factor=8.0,
+                           absorbing_beta_s=0.01, absorbing_width_m=10.0)
 
 #: Small mesh for tests (seconds).
 TEST_SPEC = MeshSpec(f_max_hz=10.0, h_m=1.0, x_range_m=(-3.0, 3.0), y_max_m=4.0,
@@ -458,13 +469,15 @@ def mesh_from_coordinates(soil: Soil, x, y, z, *, spec: MeshSpec | None = None,
 
 
 def absorbing_position(spec: MeshSpec, h: float, xc, yc, depth) -> np.ndarray:
-    """Normalised position s in [0, 1] of points across the absorbing margin: 0 inside the
-    uniform region, 1 at the absorbing faces (the largest over x, y and, below
-    ``deep_grading_from_m``, depth)."""
+    """Normalised position s in [0, 1] of points across the absorbing ramp: 0 inside the
+    uniform region, rising linearly to 1 at ``absorbing_width_m`` into the margin (default:
+    the whole margin) and 1 beyond; the largest over x, y and, below
+    ``deep_grading_from_m``, depth (that ramp spans the deep-graded zone)."""
     x0 = math.floor(spec.x_range_m[0] / h + 1e-9) * h
     x1 = math.ceil(spec.x_range_m[1] / h - 1e-9) * h
     y1 = math.ceil(spec.y_max_m / h - 1e-9) * h
-    m = max(spec.margin_m, 1e-12)
+    m = max(spec.margin_m if spec.absorbing_width_m is None else spec.absorbing_width_m,
+            1e-12)
     sx = np.maximum(np.asarray(xc) - x1, 0.0 if spec.symmetric_x else x0 - np.asarray(xc))
     s = np.maximum(sx, np.asarray(yc) - y1) / m
     if spec.deep_grading_from_m is not None and spec.depth_m > spec.deep_grading_from_m:

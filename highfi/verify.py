@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from highfi.green import TEST_GREEN, GreenSpec, compute_green_function
-from highfi.soil import DUCARNE2017, Soil
+from highfi.soil import DUCARNE2017, HOMOGENEOUS_LAMB, Soil
 
 LAMB_DISTANCES_M = (4.0, 8.0, 12.0, 16.0, 20.0, 24.0)
 C_S, NU, RHO = 100.0, 0.25, 2000.0
@@ -38,41 +38,35 @@ class LambConfig:
     ``extent_m``: uniform y range (receivers on the y axis); ``x_extent_m``: uniform x range
     (shorter: the receivers need the x face only far enough that its echo comes after the
     direct pulse; 16 m gave the same peaks as 26 m to 0.01 %); ``deep_grading_from_m``:
-    below this depth the elements grow to 4 h (body waves going down are not resolved)."""
+    below this depth the elements grow to 4 h (body waves going down are not resolved);
+    ``absorbing_beta_s``: the damped margins of :class:`highfi.mesh.MeshSpec`. The record
+    (1 s) is long enough for the echoes of every face to reach every receiver."""
 
     h_m: float | None = None
     peak_frequency_hz: float = 12.0
     distances_m: tuple[float, ...] = LAMB_DISTANCES_M
     dt_s: float = 0.002
-    duration_s: float = 0.7
+    duration_s: float = 1.0
     extent_m: float = 26.0
     x_extent_m: float | None = 16.0
     margin_m: float = 10.0
     depth_m: float = 25.0
     deep_grading_from_m: float | None = 8.0
+    absorbing_beta_s: float = 0.01
 
 
 LAMB_FULL = LambConfig()
 #: Coarse and small: seconds. Receivers at 4 and 8 m only.
 LAMB_QUICK = LambConfig(h_m=0.5, peak_frequency_hz=8.0, distances_m=(4.0, 8.0), dt_s=0.0025,
                         duration_s=0.35, extent_m=9.0, x_extent_m=None, margin_m=3.0,
-                        depth_m=8.0, deep_grading_from_m=None)
-
-
-def lamb_soil() -> Soil:
-    """The homogeneous half-space of the check (c_S = 100 m/s, nu = 1/4, 2000 kg/m3)."""
-    from highfi.soil import Layer
-
-    mu = RHO * C_S**2
-    return Soil("lamb", "Lamb half-space",
-                (Layer("half-space", float("inf"), 2.0 * mu * (1.0 + NU), NU, RHO, 0.0),))
+                        depth_m=8.0, deep_grading_from_m=None, absorbing_beta_s=0.0)
 
 
 def lamb_h_m() -> float:
     """Horizontal element size the production rule gives the Lamb half-space (1/3 m)."""
     from highfi.green import production_green
 
-    return float(production_green(lamb_soil()).mesh.h_m)
+    return float(production_green(HOMOGENEOUS_LAMB).mesh.h_m)
 
 
 def lamb_check(config: LambConfig = LAMB_FULL, out_dir: str | Path | None = None,
@@ -87,7 +81,7 @@ def lamb_check(config: LambConfig = LAMB_FULL, out_dir: str | Path | None = None
                       density_kg_m3=RHO, extent_m=config.extent_m,
                       x_extent_m=config.x_extent_m, margin_m=config.margin_m,
                       depth_m=config.depth_m, deep_grading_from_m=config.deep_grading_from_m,
-                      progress=progress)
+                      absorbing_beta_s=config.absorbing_beta_s, progress=progress)
     ref = run.reference()
     t = run.t_s
     dt = t[1] - t[0]

@@ -145,6 +145,45 @@ def test_rigid_body_modes_have_zero_stiffness(mesh):
         assert np.linalg.norm(K @ u.ravel()) > 1e-3 * abs(K).max()
 
 
+def test_absorbing_margin_adds_damping_only_in_the_margins(mesh):
+    """MeshSpec.absorbing_beta_s: damped copies of the materials in the graded margins
+    (beta rising as s^2 to the faces), K and M untouched, C changed only on DOFs of
+    margin elements, and the extra damping is a stiffness-proportional form: no action on
+    rigid translations, non-negative energy."""
+    from dataclasses import replace
+
+    from highfi.mesh import absorbing_position
+
+    spec = replace(TEST_SPEC, absorbing_beta_s=0.01, absorbing_levels=4)
+    damped = build_mesh(DUCARNE2017, spec)
+    n0 = len(mesh.materials)
+    assert len(damped.materials) == 5 * n0
+    assert [m.damping_beta_s - b.damping_beta_s for m, b in
+            zip(damped.materials[-n0:], mesh.materials, strict=True)] == pytest.approx([0.01] * n0)
+    level = damped.element_material // n0
+    assert np.array_equal(damped.element_material % n0, mesh.element_material)
+    xc = mesh.p[0, mesh.t].mean(axis=0)
+    yc = mesh.p[1, mesh.t].mean(axis=0)
+    dc = -mesh.p[2, mesh.t].mean(axis=0)
+    s = absorbing_position(spec, mesh.h_m, xc, yc, dc)
+    inside = s == 0.0
+    assert inside.any() and np.all(level[inside] == 0) and level.max() >= 1
+    assert np.array_equal(level, np.rint(4 * s**2))
+    assert absorbing_position(spec, mesh.h_m, [mesh.x[-1]], [0.0], [0.0])[0] == 1.0
+    a, b = model_from_mesh(mesh), model_from_mesh(damped)
+    assert abs(a.K - b.K).max() == 0 and abs(a.M - b.M).max() == 0
+    dC = (b.C - a.C).tocsr()
+    margin_nodes = np.unique(mesh.t[:, level > 0])
+    margin_dofs = np.unique(np.concatenate([a.dofs(margin_nodes, c) for c in range(3)]))
+    touched = np.flatnonzero(np.diff(dC.indptr) > 0)
+    assert touched.size and np.all(np.isin(touched, margin_dofs))
+    u = np.zeros(a.n_dofs)
+    u[a.dofs(np.arange(mesh.n_nodes), 2)[a.dofs(np.arange(mesh.n_nodes), 2) >= 0]] = 1.0
+    assert np.abs(dC @ u).max() < 1e-9 * abs(dC).max()
+    w = np.random.default_rng(5).standard_normal(a.n_dofs)
+    assert w @ (dC @ w) > 0
+
+
 @pytest.mark.parametrize("mass", ["consistent", "lumped", "mixed"])
 def test_total_mass(mesh, mass):
     _, M, _ = assemble_matrices(mesh, mass=mass)
@@ -609,3 +648,31 @@ def test_coarse_lamb_problem():
         t_rf = run.t_s[np.argmax(np.abs(rf[w]))]
         assert abs(t_fe - t_rf) <= 1.01 * dt, (r, t_fe, t_rf)
         assert np.corrcoef(fe[w], rf[w])[0, 1] > 0.98
+
+
+@pytest.mark.slow
+def test_absorbing_margin_removes_the_echo_of_the_graded_elements():
+    """Lamb's problem on a small quarter model whose 6 m margins grade to 4 h = 2 m: the
+    graded elements and the Lysmer faces send part of the Rayleigh pulse back, and the
+    record (0.6 s) is long enough for it to reach the receivers. The damped margin
+    (MeshSpec.absorbing_beta_s, the production 0.01 s) must cut that echo, measured as the
+    largest FE - exact difference after the direct pulse, by a factor of 3 or more
+    (measured 22 % -> 5.0 % of the Rayleigh peak), and leave the direct pulse as it was
+    (peaks within 1 %; measured 0.45 %)."""
+    from highfi.ground import lamb_fe_run
+
+    kw = dict(h_m=0.5, peak_frequency_hz=10.0, distances_m=(3.0, 6.0), extent_m=8.0,
+              margin_m=6.0, depth_m=10.0, deep_grading_from_m=5.0, dt_s=0.0025,
+              duration_s=0.6)
+    echo, peak = {}, {}
+    for beta in (0.0, 0.01):
+        run = lamb_fe_run(absorbing_beta_s=beta, **kw)
+        ref = run.reference()
+        direct = run.t_s < 0.15 + run.distances_m[:, None] / (0.9194 * 100.0) + 0.1
+        pk = np.array([np.abs(r[w]).max() for r, w in zip(ref, direct, strict=True)])
+        echo[beta] = max(np.abs(f - r)[~w].max() / p for f, r, w, p in
+                         zip(run.velocity_z_m_s, ref, direct, pk, strict=True))
+        peak[beta] = np.array([np.abs(f[w]).max() for f, w in
+                               zip(run.velocity_z_m_s, direct, strict=True)])
+    assert echo[0.01] < echo[0.0] / 3, echo
+    np.testing.assert_allclose(peak[0.01], peak[0.0], rtol=0.01)

@@ -41,3 +41,16 @@ def test_verify_superposition_json():
     per = doc["max_rel_ppv_diff_per_component"]
     assert per["z"] < 0.01 and per["max"] < 0.01 and per["y"] < 0.03
     assert doc["max_rel_ppv_diff"] == max(per.values())
+
+
+def test_full_lamb_check_uses_the_production_rule():
+    """The full Lamb check takes its element size from the production rule (1/3 m for
+    c_S = 100 m/s: 10 elements per shear wavelength at 30 Hz), its margins are absorbing,
+    and its record is long enough for the echo of the y face to reach the nearest
+    receiver (Rayleigh speed 92 m/s)."""
+    from highfi.verify import LAMB_FULL, lamb_h_m
+
+    assert abs(lamb_h_m() - 1 / 3) < 1e-12
+    assert LAMB_FULL.h_m is None and LAMB_FULL.absorbing_beta_s > 0
+    echo_path = 2 * (LAMB_FULL.extent_m + LAMB_FULL.margin_m) - min(LAMB_FULL.distances_m)
+    assert LAMB_FULL.duration_s > 1.5 / LAMB_FULL.peak_frequency_hz + echo_path / (0.9194 * 100)
