@@ -1095,7 +1095,8 @@ def lamb_fe_run(*, h_m: float = 0.5, peak_frequency_hz: float = 8.0,
                 absorbing_width_m: float | None = None,
                 deep_grading_from_m: float | None = None, mass: str = "mixed",
                 volumetric: str = "selective", solver: str = "auto",
-                load_amplitude_n: float = 1e3, progress=None) -> LambRun:
+                load_amplitude_n: float = 1e3, progress=None,
+                max_memory_bytes: float | None = 20 * 2**30) -> LambRun:
     """Lamb's problem on the quarter model: Ricker force at the origin, surface v_z.
 
     Homogeneous undamped half-space, symmetry on x = 0 and y = 0, Lysmer dashpots on the
@@ -1117,6 +1118,12 @@ def lamb_fe_run(*, h_m: float = 0.5, peak_frequency_hz: float = 8.0,
                     y_max_m=extent, margin_m=margin_m, depth_m=depth, symmetric_x=True,
                     deep_grading_from_m=deep_grading_from_m, max_size_factor=max_size_factor,
                     absorbing_beta_s=absorbing_beta_s, absorbing_width_m=absorbing_width_m)
+    est = estimate_memory(soil, spec)
+    if max_memory_bytes is not None and est.total_bytes > max_memory_bytes:
+        raise InputError(f"Lamb's problem with h_m = {h_m:g} m: {est.n_dofs} DOF need an "
+                         f"estimated {est.total_bytes / 2**30:.1f} GiB; allowed at most "
+                         f"{max_memory_bytes / 2**30:.1f} GiB (use a larger h_m or a smaller "
+                         "domain)")
     t0 = time.perf_counter()
     mesh = build_mesh(soil, spec)
     model = model_from_mesh(mesh, mass=mass, volumetric=volumetric)

@@ -54,3 +54,12 @@ def test_full_lamb_check_uses_the_production_rule():
     assert LAMB_FULL.h_m is None and LAMB_FULL.absorbing_beta_s > 0
     echo_path = 2 * (LAMB_FULL.extent_m + LAMB_FULL.margin_m) - min(LAMB_FULL.distances_m)
     assert LAMB_FULL.duration_s > 1.5 / LAMB_FULL.peak_frequency_hz + echo_path / (0.9194 * 100)
+
+
+def test_verify_lamb_refuses_a_mesh_that_would_not_fit():
+    """--h-m 0.25 on the full configuration is about 1.5 M DOF and 35 GiB: refused up
+    front, with the estimate in the message, before any meshing."""
+    res = subprocess.run([sys.executable, "-m", "highfi.cli", "verify", "lamb", "--h-m", "0.25"],
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode == 2
+    assert "h_m = 0.25 m" in res.stderr and "GiB" in res.stderr
