@@ -18,8 +18,12 @@ import time
 import numpy as np
 
 from highfi.cli_ground import _tqdm_progress
-from highfi.green import superpose, tapered_axle_forces
-from highfi.mesh import MeshSpec
+from highfi.green import (
+    green_mesh_spec,
+    mesh_spec_from_dict,
+    superpose,
+    tapered_axle_forces,
+)
 from highfi.pipeline import (
     F_CUT_FACTOR,
     _direct_velocity,
@@ -31,11 +35,6 @@ from highfi.pipeline import (
 )
 from highfi.road import Hump
 from highfi.scenario import Scenario
-
-
-def _mesh_spec(d: dict) -> MeshSpec:
-    """The spec of a stored mesh dict (fields added since it was written take defaults)."""
-    return MeshSpec(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
 
 
 def main() -> None:
@@ -65,7 +64,7 @@ def main() -> None:
     if args.direct_from:
         old = json.loads(open(args.direct_from).read())
         same = (old["scenario"] == s.to_dict() and old["n_steps"] == n
-                and _mesh_spec(old["mesh"]) == _mesh_spec(gf.meta["spec"]["mesh"]))
+                and mesh_spec_from_dict(old["mesh"]) == green_mesh_spec(gf))
         if not same:
             sys.exit(f"{args.direct_from}: another scenario, record or mesh; run without "
                      "--direct-from")

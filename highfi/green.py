@@ -55,8 +55,8 @@ from highfi.mesh import (
     TEST_SPEC,
     MeshSpec,
     build_mesh,
-    estimate_memory,
     horizontal_spacing,
+    require_memory,
 )
 from highfi.soil import Soil, soil_from_dict, to_toml
 
@@ -274,10 +274,15 @@ def green_soil(gf: GreenFunction) -> Soil:
     return soil_from_dict(tomllib.loads(gf.meta["soil"]["toml"]), where="Green's function soil")
 
 
+def mesh_spec_from_dict(d: dict) -> MeshSpec:
+    """A MeshSpec from its stored dict (JSON lists back to tuples; fields added since the
+    dict was written take their defaults)."""
+    return MeshSpec(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
+
+
 def green_mesh_spec(gf: GreenFunction) -> MeshSpec:
     """The half-model mesh spec of a Green's function (that of the direct run)."""
-    d = gf.meta["spec"]["mesh"]
-    return MeshSpec(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
+    return mesh_spec_from_dict(gf.meta["spec"]["mesh"])
 
 
 def compute_green_function(soil: Soil, spec: GreenSpec = PRODUCTION_GREEN, *,
@@ -290,12 +295,7 @@ def compute_green_function(soil: Soil, spec: GreenSpec = PRODUCTION_GREEN, *,
     from highfi.ground import impulse_response, model_from_mesh, newmark_system
 
     qspec = spec.quarter_mesh
-    est = estimate_memory(soil, qspec)
-    if max_memory_bytes is not None and est.total_bytes > max_memory_bytes:
-        raise InputError(
-            f"Green's function model of {est.n_dofs} DOF needs an estimated "
-            f"{est.total_bytes / 2**30:.1f} GiB; allowed at most {max_memory_bytes / 2**30:.1f}"
-            " GiB (use a coarser mesh spec: lower f_max_hz or a smaller domain)")
+    require_memory(soil, qspec, max_memory_bytes, "Green's function model")
     t0 = time.perf_counter()
     mesh = build_mesh(soil, qspec)
     model = model_from_mesh(mesh, mass=spec.mass)

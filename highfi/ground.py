@@ -51,7 +51,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from highfi.errors import InputError, check_choice, check_range
-from highfi.mesh import HEX_BITS, GroundMesh, MeshSpec, build_mesh, estimate_memory
+from highfi.mesh import HEX_BITS, GroundMesh, MeshSpec, build_mesh, require_memory
 from highfi.soil import Soil
 
 __all__ = [
@@ -457,14 +457,7 @@ def model_from_mesh(mesh: GroundMesh, *, mass: str = "mixed", lumped_fraction: f
 def build_model(soil: Soil, spec: MeshSpec, *, max_memory_bytes: float | None = None,
                 **kwargs) -> GroundModel:
     """Mesh and assemble; refuse (InputError) if the estimated peak memory is too high."""
-    if max_memory_bytes is not None:
-        est = estimate_memory(soil, spec)
-        if est.total_bytes > max_memory_bytes:
-            raise InputError(
-                f"ground model of {est.n_dofs} DOF needs an estimated "
-                f"{est.total_bytes / 2**30:.1f} GiB; allowed at most "
-                f"{max_memory_bytes / 2**30:.1f} GiB (coarser mesh spec: lower f_max_hz or a "
-                "smaller domain)")
+    require_memory(soil, spec, max_memory_bytes)
     return model_from_mesh(build_mesh(soil, spec), **kwargs)
 
 
@@ -1118,12 +1111,7 @@ def lamb_fe_run(*, h_m: float = 0.5, peak_frequency_hz: float = 8.0,
                     y_max_m=extent, margin_m=margin_m, depth_m=depth, symmetric_x=True,
                     deep_grading_from_m=deep_grading_from_m, max_size_factor=max_size_factor,
                     absorbing_beta_s=absorbing_beta_s, absorbing_width_m=absorbing_width_m)
-    est = estimate_memory(soil, spec)
-    if max_memory_bytes is not None and est.total_bytes > max_memory_bytes:
-        raise InputError(f"Lamb's problem with h_m = {h_m:g} m: {est.n_dofs} DOF need an "
-                         f"estimated {est.total_bytes / 2**30:.1f} GiB; allowed at most "
-                         f"{max_memory_bytes / 2**30:.1f} GiB (use a larger h_m or a smaller "
-                         "domain)")
+    require_memory(soil, spec, max_memory_bytes, f"Lamb's problem with h_m = {h_m:g} m")
     t0 = time.perf_counter()
     mesh = build_mesh(soil, spec)
     model = model_from_mesh(mesh, mass=mass, volumetric=volumetric)

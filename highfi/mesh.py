@@ -237,19 +237,25 @@ def _z_planes(soil: Soil, spec: MeshSpec, h: float) -> np.ndarray:
     return 0.0 - depths[::-1] + 0.0  # no -0.0 at the surface
 
 
+def uniform_bounds(spec: MeshSpec, h: float) -> tuple[float, float, float]:
+    """(x0, x1, y1): the uniform region x in [x0, x1], y in [0, y1], the spec's ranges
+    rounded outwards to multiples of h."""
+    return (math.floor(spec.x_range_m[0] / h + 1e-9) * h,
+            math.ceil(spec.x_range_m[1] / h - 1e-9) * h,
+            math.ceil(spec.y_max_m / h - 1e-9) * h)
+
+
 def grid_coordinates(soil: Soil, spec: MeshSpec) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Sorted x, y, z node coordinates of the tensor-product mesh."""
     h = horizontal_spacing(soil, spec)
     r, cap = spec.grading_ratio, spec.max_size_factor * h
-    x0 = math.floor(spec.x_range_m[0] / h + 1e-9) * h
-    x1 = math.ceil(spec.x_range_m[1] / h - 1e-9) * h
+    x0, x1, y1 = uniform_bounds(spec, h)
     xu = _uniform(x0, x1, h)
     gx = np.cumsum(_graded(spec.margin_m, h, cap, r)) if spec.margin_m > 0 else np.zeros(0)
     if spec.symmetric_x:
         x = np.concatenate([xu, x1 + gx])
     else:
         x = np.concatenate([x0 - gx[::-1], xu, x1 + gx])
-    y1 = math.ceil(spec.y_max_m / h - 1e-9) * h
     y = np.concatenate([_uniform(0.0, y1, h), y1 + gx])
     z = _z_planes(soil, spec, h)
     return x, y, z
@@ -473,9 +479,7 @@ def absorbing_position(spec: MeshSpec, h: float, xc, yc, depth) -> np.ndarray:
     uniform region, rising linearly to 1 at ``absorbing_width_m`` into the margin (default:
     the whole margin) and 1 beyond; the largest over x, y and, below
     ``deep_grading_from_m``, depth (that ramp spans the deep-graded zone)."""
-    x0 = math.floor(spec.x_range_m[0] / h + 1e-9) * h
-    x1 = math.ceil(spec.x_range_m[1] / h - 1e-9) * h
-    y1 = math.ceil(spec.y_max_m / h - 1e-9) * h
+    x0, x1, y1 = uniform_bounds(spec, h)
     m = max(spec.margin_m if spec.absorbing_width_m is None else spec.absorbing_width_m,
             1e-12)
     sx = np.maximum(np.asarray(xc) - x1, 0.0 if spec.symmetric_x else x0 - np.asarray(xc))
@@ -546,6 +550,19 @@ def estimate_memory(soil: Soil, spec: MeshSpec) -> MemoryEstimate:
     assembly = n_el * 576 * (4 + 4 + 8) * 2
     factor = int(FILL_C * n_dofs ** (4.0 / 3.0) * FACTOR_BYTES_PER_NNZ)
     return MemoryEstimate(n_nodes, n_el, n_dofs, nnz, assembly, matrices, factor)
+
+
+def require_memory(soil: Soil, spec: MeshSpec, max_memory_bytes: float | None,
+                   what: str = "ground model") -> MemoryEstimate:
+    """:func:`estimate_memory`, refusing (InputError, before any meshing) a model whose
+    estimated peak exceeds ``max_memory_bytes`` (None: no limit)."""
+    est = estimate_memory(soil, spec)
+    if max_memory_bytes is not None and est.total_bytes > max_memory_bytes:
+        raise InputError(
+            f"{what} of {est.n_dofs} DOF needs an estimated {est.total_bytes / 2**30:.1f} GiB;"
+            f" allowed at most {max_memory_bytes / 2**30:.1f} GiB (use a coarser mesh: a "
+            "larger h_m or lower f_max_hz, or a smaller domain)")
+    return est
 
 
 def estimate_memory_bytes(soil: Soil, spec: MeshSpec) -> int:

@@ -28,7 +28,8 @@ from highfi.green import TEST_GREEN, GreenSpec, compute_green_function
 from highfi.soil import DUCARNE2017, HOMOGENEOUS_LAMB, Soil
 
 LAMB_DISTANCES_M = (4.0, 8.0, 12.0, 16.0, 20.0, 24.0)
-C_S, NU, RHO = 100.0, 0.25, 2000.0
+_LAYER = HOMOGENEOUS_LAMB.layers[0]
+C_S, NU, RHO = _LAYER.c_s_m_s, _LAYER.poisson_ratio, _LAYER.density_kg_m3
 C_P, C_R = C_S * np.sqrt(3.0), 0.9194 * C_S
 
 

@@ -177,8 +177,9 @@ def test_absorbing_margin_adds_damping_only_in_the_margins(mesh):
     margin_dofs = np.unique(np.concatenate([a.dofs(margin_nodes, c) for c in range(3)]))
     touched = np.flatnonzero(np.diff(dC.indptr) > 0)
     assert touched.size and np.all(np.isin(touched, margin_dofs))
+    zdofs = a.dofs(np.arange(mesh.n_nodes), 2)
     u = np.zeros(a.n_dofs)
-    u[a.dofs(np.arange(mesh.n_nodes), 2)[a.dofs(np.arange(mesh.n_nodes), 2) >= 0]] = 1.0
+    u[zdofs[zdofs >= 0]] = 1.0  # a rigid vertical translation
     assert np.abs(dC @ u).max() < 1e-9 * abs(dC).max()
     w = np.random.default_rng(5).standard_normal(a.n_dofs)
     assert w @ (dC @ w) > 0
