@@ -37,7 +37,7 @@ from highfi.green import (
 from highfi.indicators import highpass, kbf_max, ppv
 from highfi.road import Hump
 from highfi.scenario import COMPONENTS, Histories, Result, Scenario, check_distances
-from highfi.vehicle import get_vehicle, simulate
+from highfi.vehicle import get_vehicle, simulate, simulate_linear
 
 __all__ = ["Hump", "Scenario", "Result", "run", "data_dir", "green_path", "get_green",
            "scenario_loads", "indicators_from_velocity", "postprocess", "decimated"]
@@ -82,20 +82,22 @@ def get_green(soil: str | Path | GreenFunction) -> GreenFunction:
     return _load_green_cached(str(p.resolve()), p.stat().st_mtime_ns)
 
 
-def scenario_loads(scenario: Scenario, gf: GreenFunction):
+def scenario_loads(scenario: Scenario, gf: GreenFunction, *, linear_vehicle: bool = False):
     """Axle loads of the scenario on the Green's function's time grid.
 
     The front axle starts at the path end x = -P (the rear axle further back), so every
     load enters the path through its taper; the record lasts until ``TAIL_S`` after the
-    rear axle has crossed the hump, and at least ``MIN_DURATION_S``."""
+    rear axle has crossed the hump, and at least ``MIN_DURATION_S``. ``linear_vehicle``:
+    the linear vehicle model, whose tyres may pull (:func:`highfi.vehicle.simulate_linear`:
+    the same loads unless a wheel lifts off)."""
     vehicle = get_vehicle(scenario.vehicle)
     v = scenario.speed_m_s
     half = float(gf.meta["spec"]["mesh"]["x_range_m"][1])
     t_front = half / v
     duration = max(MIN_DURATION_S, t_front + vehicle.wheelbase_m / v + TAIL_S)
-    return simulate(vehicle, scenario.hump, v, tyre_factor=scenario.tyre_factor,
-                    contact=scenario.contact, duration_s=duration, dt_s=gf.dt_s,
-                    front_at_hump_s=t_front)
+    return (simulate_linear if linear_vehicle else simulate)(
+        vehicle, scenario.hump, v, tyre_factor=scenario.tyre_factor, contact=scenario.contact,
+        duration_s=duration, dt_s=gf.dt_s, front_at_hump_s=t_front)
 
 
 def band_limit(v: np.ndarray, dt_s: float, f_max_hz: float) -> np.ndarray:
@@ -145,14 +147,16 @@ def _direct_velocity(gf: GreenFunction, loads, forces, progress) -> np.ndarray:
 def run(scenario: Scenario, method: str = "green", *,
         green: str | Path | GreenFunction | None = None,
         histories_at_m=None,
-        progress: Callable[[int, int], None] | None = None) -> Result:
+        progress: Callable[[int, int], None] | None = None,
+        linear_vehicle: bool = False) -> Result:
     """Full-solver result of one scenario.
 
     ``method``: "green" (superposition of the stored Green's function) or "direct" (FE
     run of the moving loads on the same mesh). ``green``: the Green's function to use
     (default: that of ``scenario.soil`` in ``data/green``). ``histories_at_m``: distances
     (m) at which to keep the filtered velocity histories. ``progress(n, total)`` is called
-    during the direct FE run.
+    during the direct FE run. ``linear_vehicle``: tyres that may pull instead of lifting
+    off (:func:`scenario_loads`), a reference for how much the lift-off changes.
     """
     check_choice("method", method, METHODS)
     if not isinstance(scenario, Scenario):
@@ -161,7 +165,7 @@ def run(scenario: Scenario, method: str = "green", *,
     if green is None and gf.soil_id != scenario.soil:
         raise InputError(f"Green's function is of soil {gf.soil_id!r}, scenario asks for"
                          f" {scenario.soil!r}")
-    loads = scenario_loads(scenario, gf)
+    loads = scenario_loads(scenario, gf, linear_vehicle=linear_vehicle)
     half = float(gf.meta["spec"]["mesh"]["x_range_m"][1])
     forces = tapered_axle_forces(loads.x_m, loads.force_n, half, gf.taper_m)
     if method == "green":
@@ -175,5 +179,6 @@ def run(scenario: Scenario, method: str = "green", *,
         d = check_distances(histories_at_m)
         idx = [int(np.argmin(np.abs(gf.distances_m - x))) for x in d]
         hist = Histories(loads.t_s.copy(), d, v[:, idx, :].copy())
-    return Result(scenario, gf.distances_m.copy(), ppv_c, kbf_c, f"highfi-{method}",
+    source = f"highfi-{method}" + ("-linear-vehicle" if linear_vehicle else "")
+    return Result(scenario, gf.distances_m.copy(), ppv_c, kbf_c, source,
                   histories=hist)

@@ -15,8 +15,10 @@ the springs are linear in q. With a = CG distance behind the front axle, b = whe
                                                       + c_t,i (w_i' - z_i'))
 
 P_i is the contact force of axle i (both wheels), w_i the effective road profile under it
-(highfi.tyre): the contact never pulls, so a wheel may leave the ground. The longitudinal
-contact force and the wheel-spin inertia do not enter the vertical loads at imposed speed.
+(highfi.tyre): the contact never pulls, so a wheel may leave the ground. Without that
+max() the model is linear; ``simulate_linear`` solves it in the frequency domain, as the
+reference that shows what the lift-off changes. The longitudinal contact force and the
+wheel-spin inertia do not enter the vertical loads at imposed speed.
 
 Assumptions not in the seed (DESIGN.md 3.1), exposed as parameters: wheelbase 5.0 m (the
 seed's rear event follows the front one by about 0.6 s at 30 km/h), CG 3.0 m behind the
@@ -29,6 +31,7 @@ import math
 from dataclasses import dataclass, replace
 
 import numpy as np
+import scipy.fft as sfft
 from scipy.integrate import solve_ivp
 
 from highfi.errors import InputError, check_range
@@ -148,9 +151,9 @@ class AxleLoads:
 
     ``t_s`` (nt,) s from 0; ``x_m`` (n_axles, nt) contact position along the road (m),
     front axle first; ``force_n`` (n_axles, nt) vertical contact force per axle, both
-    wheels together (N, >= 0, pressing down); ``q`` (4, nt) the dynamic DoF
-    [z_b (m), theta (rad), z_f (m), z_r (m)] from static equilibrium; ``road_m`` (n_axles, nt)
-    the effective profile under each axle (m).
+    wheels together (N, pressing down; >= 0 except from :func:`simulate_linear`); ``q``
+    (4, nt) the dynamic DoF [z_b (m), theta (rad), z_f (m), z_r (m)] from static
+    equilibrium; ``road_m`` (n_axles, nt) the effective profile under each axle (m).
     """
 
     t_s: np.ndarray
@@ -263,6 +266,24 @@ def _segments(t_end: float, profiles, x0_front: float, wheelbase: float, speed: 
     return cuts
 
 
+def _crossing(vehicle: Vehicle, hump: Hump, speed_m_s: float, tyre_factor: float,
+              contact: str, duration_s: float, dt_s: float, front_at_hump_s: float):
+    """Checked set-up shared by :func:`simulate` and :func:`simulate_linear`: (vehicle with
+    the tyre factor, effective profile of each axle, speed, front-axle x at t = 0, output
+    times, their step)."""
+    speed = check_range("speed", speed_m_s, *SPEED_RANGE_M_S, "m/s")
+    duration = check_range("duration", duration_s, 0.05, 120.0, "s")
+    dt = check_range("dt", dt_s, 1e-5, 0.05, "s")
+    t_hump = check_range("front_at_hump", front_at_hump_s, -1e3, 1e3, "s")
+    v = vehicle.with_tyre_factor(tyre_factor)
+    profiles = tuple(
+        effective_profile(hump, axle.tyre_radius_m, p / axle.tyre_stiffness_n_m, contact)
+        for axle, p in zip(v.axles, v.static_axle_loads_n, strict=True)
+    )
+    t = np.arange(int(round(duration / dt)) + 1) * dt
+    return v, profiles, speed, -speed * t_hump, t, dt
+
+
 def simulate(
     vehicle: Vehicle,
     hump: Hump,
@@ -283,21 +304,11 @@ def simulate(
     is sampled every ``dt_s`` over ``duration_s``. The tyre stiffness is multiplied by
     ``tyre_factor``; ``contact`` is "radial" (enveloping) or "point".
     """
-    speed = check_range("speed", speed_m_s, *SPEED_RANGE_M_S, "m/s")
-    duration = check_range("duration", duration_s, 0.05, 120.0, "s")
-    dt = check_range("dt", dt_s, 1e-5, 0.05, "s")
-    t_hump = check_range("front_at_hump", front_at_hump_s, -1e3, 1e3, "s")
-    v = vehicle.with_tyre_factor(tyre_factor)
+    v, profiles, speed, x0_front, t, dt = _crossing(vehicle, hump, speed_m_s, tyre_factor,
+                                                    contact, duration_s, dt_s, front_at_hump_s)
     statics = v.static_axle_loads_n
-    profiles = tuple(
-        effective_profile(hump, axle.tyre_radius_m, p / axle.tyre_stiffness_n_m, contact)
-        for axle, p in zip(v.axles, statics, strict=True)
-    )
-    x0_front = -speed * t_hump
     rhs, forces = _rhs_factory(v, profiles, speed, x0_front)
-
-    n = int(round(duration / dt)) + 1
-    t = np.arange(n) * dt
+    n = t.size
     y0 = np.zeros(8) if q0 is None else np.asarray(q0, dtype=float)
     if y0.shape != (8,):
         raise InputError(f"q0 must have 8 values ([q, dq/dt]); got shape {y0.shape}")
@@ -322,6 +333,78 @@ def simulate(
     x = np.vstack([x0_front + speed * t, x0_front - v.wheelbase_m + speed * t])
     road = np.vstack([profiles[i].height(x[i]) for i in range(2)])
     return AxleLoads(t, x, force, ("front", "rear"), v.wheel_track_y_m, y[:4], road)
+
+
+def _linear_matrices(v: Vehicle):
+    """M, C, K of the 4 DoF with both tyres in contact, and the road-input matrices B_k,
+    B_c (4, 2): M q'' + C q' + K q = B_k w + B_c w' (w: effective profile under each axle)."""
+    a = v.cg_behind_front_m
+    arms = (a, a - v.wheelbase_m)
+    k = np.zeros((4, 4))
+    c = np.zeros((4, 4))
+    b_k = np.zeros((4, 2))
+    b_c = np.zeros((4, 2))
+    for i, axle in enumerate(v.axles):
+        e = np.zeros(4)
+        e[[0, 1, 2 + i]] = 1.0, arms[i], -1.0  # suspension stretch = e . q
+        k += axle.suspension_stiffness_n_m * np.outer(e, e)
+        c += axle.suspension_damping_n_s_m * np.outer(e, e)
+        k[2 + i, 2 + i] += axle.tyre_stiffness_n_m
+        c[2 + i, 2 + i] += axle.tyre_damping_n_s_m
+        b_k[2 + i, i] = axle.tyre_stiffness_n_m
+        b_c[2 + i, i] = axle.tyre_damping_n_s_m
+    return mass_matrix(v), c, k, b_k, b_c
+
+
+def frequency_response(vehicle: Vehicle, omega_rad_s) -> tuple[np.ndarray, np.ndarray]:
+    """Linear (both tyres always in contact) response to the effective profile.
+
+    Returns ``(q_per_w, p_per_w)`` at the angular frequencies ``omega_rad_s`` (nw,):
+    ``q_per_w[k, :, j]`` the DoF (4) per unit profile height under axle j (m/m, rad/m) and
+    ``p_per_w[k, i, j]`` the dynamic contact force of axle i per unit profile height under
+    axle j (N/m), P_i - P_i,static = (k_t,i + i w c_t,i) (w_i - z_i).
+    """
+    w = np.atleast_1d(np.asarray(omega_rad_s, dtype=float))
+    m, c, k, b_k, b_c = _linear_matrices(vehicle)
+    dyn = -(w**2)[:, None, None] * m + 1j * w[:, None, None] * c + k
+    q = np.linalg.solve(dyn, b_k + 1j * w[:, None, None] * b_c)
+    k_t = np.array([a.tyre_stiffness_n_m for a in vehicle.axles])
+    c_t = np.array([a.tyre_damping_n_s_m for a in vehicle.axles])
+    p = (k_t + 1j * w[:, None] * c_t)[:, :, None] * (np.eye(2) - q[:, 2:4, :])
+    return q, p
+
+
+def simulate_linear(
+    vehicle: Vehicle,
+    hump: Hump,
+    speed_m_s: float,
+    *,
+    tyre_factor: float = 1.0,
+    contact: str = "radial",
+    duration_s: float = 5.0,
+    dt_s: float = 0.005,
+    front_at_hump_s: float = 1.0,
+) -> AxleLoads:
+    """:func:`simulate` with the contact allowed to pull: the linear model, solved in the
+    frequency domain (:func:`frequency_response`) from rest in static equilibrium.
+
+    Equal to :func:`simulate` while both wheels keep contact; where ``simulate`` lifts a
+    wheel off, the forces here go negative. The reference the non-linearity is measured
+    against. The input is zero-padded to at least 4 times the record (and 20 s), so what
+    the periodic transform wraps around is the motion left after that long.
+    """
+    v, profiles, speed, x0_front, t, dt = _crossing(vehicle, hump, speed_m_s, tyre_factor,
+                                                    contact, duration_s, dt_s, front_at_hump_s)
+    x = np.vstack([x0_front + speed * t, x0_front - v.wheelbase_m + speed * t])
+    road = np.vstack([profiles[i].height(x[i]) for i in range(2)])
+    n_fft = sfft.next_fast_len(max(4 * t.size, int(20.0 / dt)), real=True)
+    omega = 2 * np.pi * np.fft.rfftfreq(n_fft, dt)
+    q_w, p_w = frequency_response(v, omega)
+    road_hat = sfft.rfft(road, n=n_fft, axis=-1)
+    q = sfft.irfft(np.einsum("kdj,jk->dk", q_w, road_hat), n=n_fft, axis=-1)[:, :t.size]
+    dp = sfft.irfft(np.einsum("kij,jk->ik", p_w, road_hat), n=n_fft, axis=-1)[:, :t.size]
+    force = np.asarray(v.static_axle_loads_n)[:, None] + dp
+    return AxleLoads(t, x, force, ("front", "rear"), v.wheel_track_y_m, q, road)
 
 
 def mechanical_energy_j(vehicle: Vehicle, q: np.ndarray, dq: np.ndarray,

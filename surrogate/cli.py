@@ -37,7 +37,9 @@ def _runner(name: str):
 
 
 def _add_generation(p) -> None:
-    p.add_argument("--n", type=int, default=4000, help="number of scenarios (4000)")
+    p.add_argument("--n", type=int, default=4000,
+                   help="number of scenarios (4000); a larger n on an existing Sobol set "
+                        "keeps its scenarios and adds the next ones of the sequence")
     p.add_argument("--seed", type=int, default=0, help="design seed (0)")
     p.add_argument("--jobs", type=int, default=2, help="worker processes (2)")
     p.add_argument("--backend", choices=("loky", "dask"), default="loky",

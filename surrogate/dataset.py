@@ -21,6 +21,10 @@ runner is deterministic). Workers never write; they return arrays, so the same c
 on a Dask cluster without a shared file system (``backend="dask"``, joblib's dask backend
 on a ``distributed.Client``).
 
+A larger ``n`` with the same seed continues a Sobol set: the first scenarios of a longer
+Sobol design are the shorter design, so the finished shards are kept and only the new
+scenarios are run (the result equals a set generated at the larger ``n`` from the start).
+
 A scenario whose run raises does not stop the generation: it is recorded with its
 message (column ``error`` of its shard), left out of the set with a warning, and its shard
 is redone by the next run of the same command (so a fixed solver bug heals on resume).
@@ -288,8 +292,7 @@ def _resolve_soil(soil) -> tuple[str, object | None]:
 
 def _manifest(*, soil_id, vehicle, green_hash, n, seed, method, bounds, shard_size, runner,
               shape_idx, cont) -> dict:
-    h = hashlib.sha256(np.ascontiguousarray(shape_idx, dtype="<i8").tobytes()
-                       + np.ascontiguousarray(cont, dtype="<f8").tobytes()).hexdigest()
+    h = _design_sha256(shape_idx, cont)
     ranges = shard_ranges(n, shard_size)
     return {
         "format": FORMAT,
@@ -320,6 +323,27 @@ _VOLATILE = ("created_utc", "complete", "n_failed_last_run")
 
 def _same_dataset(a: dict, b: dict) -> list[str]:
     return sorted(k for k in set(a) | set(b) if k not in _VOLATILE and a.get(k) != b.get(k))
+
+
+def _design_sha256(shape_idx: np.ndarray, cont: np.ndarray) -> str:
+    return hashlib.sha256(np.ascontiguousarray(shape_idx, dtype="<i8").tobytes()
+                          + np.ascontiguousarray(cont, dtype="<f8").tobytes()).hexdigest()
+
+
+def _is_extension(old: dict, new: dict, shape_idx: np.ndarray, cont: np.ndarray) -> bool:
+    """``new`` is ``old`` with more scenarios of the same Sobol sequence: everything but
+    the design size (and so the design hash and the shard table) is equal, and the first
+    ``old`` n scenarios of the new design are exactly the old design (a scrambled Sobol
+    sequence is a prefix of its longer runs; a Latin hypercube is not)."""
+    if set(_same_dataset(old, new)) - {"design", "shards"}:
+        return False
+    od, nd = old.get("design", {}), new["design"]
+    if {k for k in set(od) | set(nd) if od.get(k) != nd.get(k)} - {"n", "design_sha256"}:
+        return False
+    n_old = od.get("n")
+    if nd["method"] != "sobol" or not isinstance(n_old, int) or not 0 < n_old < nd["n"]:
+        return False
+    return _design_sha256(shape_idx[:n_old], cont[:n_old]) == od.get("design_sha256")
 
 
 # ------------------------------------------------------------------------ generate
@@ -354,7 +378,9 @@ def generate(
         :func:`default_green_hash` (of ``data/green/<soil id>/green.npz``)
 
     Raises :class:`InputError` if ``out_dir`` holds a different dataset (other design,
-    soil, Green's functions, code version or runner): a set never mixes two of them.
+    soil, Green's functions, code version or runner): a set never mixes two of them. A
+    larger ``n`` on a Sobol set is the same design continued: its finished shards are kept
+    and only the new scenarios are run (the last shard, if it was short, is redone).
     """
     out = Path(out_dir)
     n = int(check_range("n", n, 1, 10_000_000, "scenarios"))
@@ -383,6 +409,8 @@ def generate(
             raise InputError(f"dataset {str(out)!r}: {MANIFEST} does not parse ({exc}); "
                              "use another directory") from None
         diff = _same_dataset(old, manifest)
+        if diff and _is_extension(old, manifest, shape_idx, cont):
+            diff = []  # a larger n of the same Sobol design: its shards are kept
         if diff:
             raise InputError(f"dataset {str(out)!r} holds a different dataset (differs in: "
                              f"{', '.join(diff)}); resume only with the same parameters, or "

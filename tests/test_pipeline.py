@@ -105,6 +105,22 @@ def test_dynamic_load_raises_vibration(data_env):
     assert np.all(hump > 2 * low)
 
 
+def test_linear_vehicle_matches_until_a_wheel_lifts_off(data_env):
+    """A 50 mm half-sine at 30 km/h keeps both wheels on the road (lowest contact force 45 %
+    of the static one): the linear vehicle gives the same indicators, to the accuracy of
+    its frequency-domain solution (seen: 2e-4). A 150 mm plateau at 50 km/h lifts a
+    wheel, and the tyre that may pull gives other ones."""
+    gentle = Scenario(Hump("half-sine", 0.05, 3.6), 30 / 3.6)
+    same, lin = run(gentle), run(gentle, linear_vehicle=True)
+    assert lin.source == "highfi-green-linear-vehicle"
+    for key in ("x", "y", "z", "max"):
+        np.testing.assert_allclose(lin.ppv_m_s[key], same.ppv_m_s[key], rtol=1e-3)
+        np.testing.assert_allclose(lin.kbf_max_m_s[key], same.kbf_max_m_s[key], rtol=1e-3)
+    jump = Scenario(Hump("flat-top", 0.15, 1.7), 50 / 3.6)
+    a, b = run(jump).ppv_m_s["max"], run(jump, linear_vehicle=True).ppv_m_s["max"]
+    assert np.abs(b / a - 1).max() > 0.1  # seen: 26 % at 2 m on the test mesh
+
+
 def test_unknown_soil_is_explained(data_env):
     with pytest.raises(InputError, match="no Green's functions.*highfi green"):
         run(Scenario(Hump.default("watts"), 8.0, soil="clay-site"))

@@ -132,6 +132,34 @@ def test_generate_refuses_to_mix_datasets(tmp_path):
                  green_hash="other")
 
 
+def test_a_larger_n_continues_a_sobol_set_and_equals_a_fresh_one(tmp_path):
+    calls = []
+
+    class CountingRunner(ToyRunner):
+        def __call__(self, scenario):
+            calls.append(scenario)
+            return super().__call__(scenario)
+
+    kw = dict(runner=CountingRunner(), progress=False, shard_size=5, seed=3)
+    generate(tmp_path / "grown", n=12, **kw)
+    first = load_dataset(tmp_path / "grown")
+    calls.clear()
+    generate(tmp_path / "grown", n=23, **kw)
+    # shards [0, 5) and [5, 10) are kept; the short [10, 12) is redone as [10, 15)
+    assert len(calls) == 23 - 10
+    grown = load_dataset(tmp_path / "grown")
+    fresh = load_dataset(generate(tmp_path / "fresh", n=23, **kw))
+    pd.testing.assert_frame_equal(grown, fresh)
+    pd.testing.assert_frame_equal(grown.iloc[:12], first)
+    assert json.loads((tmp_path / "grown" / MANIFEST).read_text())["design"]["n"] == 23
+    # a smaller n, or a Latin hypercube (not a prefix of its longer runs), is refused
+    with pytest.raises(InputError, match="different dataset.*design"):
+        generate(tmp_path / "grown", n=20, **kw)
+    generate(tmp_path / "lhs", n=6, method="lhs", **kw)
+    with pytest.raises(InputError, match="different dataset.*design"):
+        generate(tmp_path / "lhs", n=8, method="lhs", **kw)
+
+
 def test_progress_callback_counts_scenarios(tmp_path):
     calls = []
     generate(tmp_path, n=10, runner=ToyRunner(), shard_size=4,

@@ -17,6 +17,7 @@ from highfi.vehicle import (
     linearised_frequencies_hz,
     mechanical_energy_j,
     simulate,
+    simulate_linear,
 )
 
 FLAT_TOP = Hump.default("flat-top")
@@ -131,6 +132,36 @@ def test_forces_never_pull_and_wheel_can_lift():
     loads = simulate(VOLVO_FL6, Hump("flat-top", 0.1, 1.7), 60 * KMH)
     assert loads.force_n.min() == 0.0  # lift-off happens on a 100 mm plateau at 60 km/h
     assert np.all(loads.force_n >= 0)
+
+
+@pytest.mark.parametrize("shape, h, length, kmh, tf", [
+    ("flat-top", 0.05, 2.0, 20, 1.0), ("half-sine", 0.08, 4.0, 40, 2.0),
+    ("watts", 0.06, 3.6, 25, 3.0)])
+def test_linear_model_in_the_frequency_domain_equals_the_time_integration(shape, h, length,
+                                                                          kmh, tf):
+    """Two independent solutions of the same equations while both wheels keep contact:
+    DOP853 time stepping (simulate) and the complex frequency response of M, C, K
+    (simulate_linear)."""
+    hump = Hump(shape, h, length)
+    kw = dict(tyre_factor=tf, duration_s=5.0, dt_s=0.002, front_at_hump_s=1.5)
+    ode = simulate(VOLVO_FL6, hump, kmh * KMH, **kw)
+    lin = simulate_linear(VOLVO_FL6, hump, kmh * KMH, **kw)
+    static = np.asarray(VOLVO_FL6.static_axle_loads_n)[:, None]
+    assert ode.force_n.min() > 0.2 * static.min()  # no lift-off: the models are the same
+    dyn = np.abs(ode.force_n - static).max()
+    assert np.abs(lin.force_n - ode.force_n).max() < 5e-4 * dyn   # seen: 3e-5 to 1e-4
+    assert np.abs(lin.q - ode.q).max() < 2e-4 * np.abs(ode.q).max()  # seen: 2e-6 to 1.5e-5
+    np.testing.assert_array_equal(lin.road_m, ode.road_m)
+
+
+def test_linear_model_pulls_where_the_wheel_lifts_off():
+    hump = Hump("flat-top", 0.1, 1.7)
+    ode = simulate(VOLVO_FL6, hump, 60 * KMH)
+    lin = simulate_linear(VOLVO_FL6, hump, 60 * KMH)
+    assert ode.force_n.min() == 0.0 and lin.force_n.min() < 0.0
+    # before the front wheel reaches the hump both are at rest in static equilibrium
+    before = lin.x_m[0] < -2.0
+    np.testing.assert_allclose(lin.force_n[:, before], ode.force_n[:, before], rtol=1e-6)
 
 
 def test_slow_crawl_is_quasi_static():
