@@ -178,6 +178,11 @@ class GreenFunction:
         """Path nodes x_j = -P, ..., P (m)."""
         return np.concatenate([-self.xi_m[:0:-1], self.xi_m])
 
+    def computed_with(self, spec: GreenSpec) -> bool:
+        """Whether this Green's function was computed with exactly ``spec`` (as stored in
+        its metadata; a file from before a field was added does not match)."""
+        return self.meta.get("spec") == _spec_dict(spec)
+
     def kernel_spectrum(self, n_fft: int, n_freq: int | None = None) -> np.ndarray:
         """rFFT of G(-x_j) for all path nodes, its first ``n_freq`` frequencies:
         (3, n_distances, n_path, n_freq). Cached for the last (n_fft, n_freq) asked."""

@@ -8,7 +8,7 @@ command skips the finished stages and resumes the interrupted one:
 2. ``green``     compute its Green's functions into ``data/green/<soil id>/green.npz``
                  (``highfi.green.compute_green_function`` + ``save_green``), in
                  ``data/green/.<soil id>.partial/`` first, renamed into place when complete;
-                 kept if a Green's function of exactly this soil is already stored
+                 kept if a Green's function of exactly this soil and spec is already stored
 3. ``dataset``   the training set in ``<work>/dataset`` (itself resumable shard by shard)
 4. ``train``     the ensemble in ``<work>/model``
 5. ``evaluate``  test-split errors and baselines in ``<work>/evaluation``
@@ -90,7 +90,7 @@ def _compute_green(soil, out_dir: Path, progress: bool, *, x_by_reciprocity: boo
     """The Green's functions of ``soil`` (production spec, element size by the soil's
     rule: :func:`highfi.green.production_green`) into ``out_dir/green.npz``
     (+ manifest.json), the file ``highfi.pipeline.run`` reads for this soil id."""
-    from highfi.green import compute_green_function, production_green, save_green
+    from highfi.green import compute_green_function, save_green
 
     bar = None
     cb = None
@@ -103,17 +103,24 @@ def _compute_green(soil, out_dir: Path, progress: bool, *, x_by_reciprocity: boo
             bar.total = total
             bar.update(n - bar.n)
     try:
-        spec = replace(production_green(soil), x_by_reciprocity=x_by_reciprocity)
-        gf = compute_green_function(soil, spec, progress=cb)
+        gf = compute_green_function(soil, _green_spec(soil, x_by_reciprocity), progress=cb)
     finally:
         if bar is not None:
             bar.close()
     save_green(gf, out_dir / "green.npz")
 
 
+def _green_spec(soil, x_by_reciprocity: bool = True):
+    """The spec the retrain computes: production, element size by the soil's rule."""
+    from highfi.green import production_green
+
+    return replace(production_green(soil), x_by_reciprocity=x_by_reciprocity)
+
+
 def _stored_green_matches(path: Path, soil, x_by_reciprocity: bool = True) -> bool:
-    """A Green's function already stored for exactly this soil (e.g. by ``highfi green``),
-    with the x component made the way asked."""
+    """A Green's function already stored for exactly this soil (e.g. by ``highfi green``)
+    and computed with exactly the spec the retrain would use: one made before a change of
+    the production spec (the absorbing margins, say) is computed again."""
     if not path.is_file():
         return False
     try:
@@ -121,9 +128,8 @@ def _stored_green_matches(path: Path, soil, x_by_reciprocity: bool = True) -> bo
         from highfi.soil import to_toml
 
         gf = load_green(path)
-        x_kind = "reciprocity" if x_by_reciprocity else "translation"
         return (to_toml(green_soil(gf)) == to_toml(soil)
-                and gf.meta.get("x_component", "translation") == x_kind)
+                and gf.computed_with(_green_spec(soil, x_by_reciprocity)))
     except Exception:  # noqa: BLE001 - unreadable or other soil: compute it again
         return False
 

@@ -259,6 +259,26 @@ def test_retrain_stages_resume_and_register(tmp_path, monkeypatch):
     assert not (tmp_path / "data" / "retrain" / "x").exists()
 
 
+def test_a_stored_green_function_is_kept_only_for_the_same_soil_and_spec(test_green, tmp_path,
+                                                                         monkeypatch):
+    """The retrain's Green stage keeps a stored file only if it is what it would compute:
+    one made with an older spec (before the absorbing margins, say) is computed again."""
+    from dataclasses import replace
+
+    from highfi.green import TEST_GREEN, save_green
+    from highfi.soil import DUCARNE2017
+
+    path = save_green(test_green, tmp_path / "green.npz")
+    assert not rt._stored_green_matches(path, DUCARNE2017)  # production spec != test spec
+    monkeypatch.setattr(rt, "_green_spec", lambda soil, x_by_reciprocity=True: replace(
+        TEST_GREEN, x_by_reciprocity=x_by_reciprocity))
+    x = TEST_GREEN.x_by_reciprocity
+    assert rt._stored_green_matches(path, DUCARNE2017, x)
+    assert not rt._stored_green_matches(path, DUCARNE2017, not x)
+    assert not rt._stored_green_matches(path, replace(DUCARNE2017, name="another site"), x)
+    assert not rt._stored_green_matches(tmp_path / "missing.npz", DUCARNE2017, x)
+
+
 def test_registration_is_atomic(model_dir, tmp_path, monkeypatch):
     monkeypatch.setenv("HUMPVIB_DATA_DIR", str(tmp_path))
     target = tmp_path / "models" / "ducarne2017"
