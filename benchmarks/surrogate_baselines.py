@@ -10,8 +10,8 @@ For the first ``--n`` scenarios of the training set this
    the effective profile), cached in ``--cache``, and prints how far it is from the real
    solver, split by the lowest contact force of the linear vehicle (above or below zero:
    a wheel keeps contact or lifts off);
-2. trains the surrogate's ensemble (the shipped hyperparameters, ``--members`` members,
-   same split) twice on the same rows: on ln(indicator) as shipped, and on
+2. trains the surrogate's ensemble (``surrogate train``'s default hyperparameters,
+   ``--members`` members, same split) twice on the same rows: on ln(indicator), and on
    ln(indicator) - ln(linear-vehicle indicator), the residual of the physics baseline;
 3. prints the test-split error of both, overall and per regime, and the worst-distance
    median and p95 per indicator and component (the issue's criterion).
@@ -130,7 +130,7 @@ def main() -> None:
     x = domain.features(shape_idx, cont)
     res["models"] = {}
     print(f"2. surrogate ensemble ({args.members} member(s)), test split of {len(te)}")
-    for name, off in (("MLP on ln(indicator) (shipped)", np.zeros_like(logy)),
+    for name, off in (("MLP on ln(indicator)", np.zeros_like(logy)),
                       ("MLP on ln(indicator / linear-vehicle indicator)", log_lin)):
         t0 = time.perf_counter()
         model, _ = fit(x[tr], logy[tr] - off[tr], x[va], logy[va] - off[va], config)
