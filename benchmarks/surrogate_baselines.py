@@ -16,9 +16,10 @@ For the first ``--n`` scenarios of the training set this
 3. prints the test-split error of both, overall and per regime, and the worst-distance
    median and p95 per indicator and component (the issue's criterion).
 
-The linear-vehicle solver costs about 0.1 s per scenario (effective profiles, a vehicle
-response, the Green's-function superposition and the indicators): an upper bound on what
-a baseline can give, not a feature for the 1 ms surrogate.
+The linear-vehicle solver costs what the full solver costs, 0.3-0.5 s of one core per
+scenario (effective profiles, a vehicle response, the Green's-function superposition and
+the indicators; it prints its own figure): an upper bound on what a baseline can give,
+not a feature for the 1 ms surrogate.
 """
 
 from __future__ import annotations
@@ -34,19 +35,20 @@ import torch
 from joblib import Parallel, delayed
 from tqdm import tqdm
 
-from highfi.pipeline import get_green, run
+from highfi.pipeline import get_green, run, scenario_loads
+from highfi.vehicle import get_vehicle
 from surrogate import domain
 from surrogate.config import TrainConfig
 from surrogate.dataset import arrays, dataset_hash, load_dataset, scenarios_from_arrays
+from surrogate.evaluate import error_table
+from surrogate.metrics import relative_error
 from surrogate.train import fit, split_frame
 
 
 def _linear_rows(scenarios, soil: str) -> tuple[np.ndarray, np.ndarray]:
     """(ln indicators (n, 184) in the dataset's column order, lowest linear contact force /
-    static force (n,)) of scenarios run with the linear vehicle."""
-    from highfi.pipeline import scenario_loads
-    from highfi.vehicle import get_vehicle
-
+    static force (n,)) of scenarios run with the linear vehicle. (``run`` does not return
+    its loads, so the linear vehicle is solved twice per scenario.)"""
     gf = get_green(soil)
     out, contact = [], []
     for s in scenarios:
@@ -83,14 +85,14 @@ def linear_baseline(df, soil: str, jobs: int, cache: Path | None):
     return log_lin, contact, seconds
 
 
-def _table(rel: np.ndarray) -> dict:
-    cols = domain.output_columns()
-    out = {}
-    for ind in domain.INDICATORS:
-        for c in domain.OUT_COMPONENTS:
-            j = [k for k, name in enumerate(cols) if name.startswith(f"{ind}_{c}_")]
-            out[f"{ind} {c}"] = (float(np.median(rel[:, j], axis=0).max()),
-                                 float(np.quantile(rel[:, j], 0.95, axis=0).max()))
+def _worst_over_distance(y_true: np.ndarray, y_pred: np.ndarray) -> dict:
+    """{"indicator component": (worst median, worst p95) over the 23 distances}, from the
+    per-column table of ``surrogate evaluate``."""
+    out: dict = {}
+    for r in error_table(y_true, y_pred, "mlp"):
+        key = f"{r['indicator']} {r['component']}"
+        med, p95 = out.get(key, (0.0, 0.0))
+        out[key] = (max(med, r["median_rel_err"]), max(p95, r["p95_rel_err"]))
     return out
 
 
@@ -136,14 +138,16 @@ def main() -> None:
         model, _ = fit(x[tr], logy[tr] - off[tr], x[va], logy[va] - off[va], config)
         with torch.no_grad():
             pred = model.log_outputs(torch.as_tensor(x[te], dtype=torch.float32)).mean(0)
-        rel = np.abs(np.exp(pred.numpy() + off[te] - logy[te]) - 1)
+        y_pred = np.exp(pred.numpy() + off[te])
+        rel = relative_error(y[te], y_pred)
         k = keeps[te]
         row = {"median": float(np.median(rel)), "p95": float(np.quantile(rel, 0.95)),
                "contact_kept_median": float(np.median(rel[k])),
                "contact_kept_p95": float(np.quantile(rel[k], 0.95)),
                "lift_off_median": float(np.median(rel[~k])),
                "lift_off_p95": float(np.quantile(rel[~k], 0.95)),
-               "worst_distance": _table(rel), "seconds": time.perf_counter() - t0}
+               "worst_distance": _worst_over_distance(y[te], y_pred),
+               "seconds": time.perf_counter() - t0}
         res["models"][name] = row
         print(f"   {name}: median {100 * row['median']:.2f} %, p95 {100 * row['p95']:.1f} %"
               f" | contact kept {100 * row['contact_kept_median']:.2f} / "
