@@ -20,6 +20,7 @@ this project start at rest and have decayed by their end).
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
@@ -36,6 +37,7 @@ __all__ = [
     "HIGHPASS_CORNER_HZ",
     "KBF_TAU_S",
     "KB_CORNER_HZ",
+    "LimitCheck",
     "MIN_SAMPLES",
     "PERIODS",
     "din4150_2_limits",
@@ -48,6 +50,7 @@ __all__ = [
     "kbf",
     "kbf_from_weighted",
     "kbf_max",
+    "limit_distance",
     "ppv",
     "ppv_components",
 ]
@@ -718,3 +721,46 @@ def din4150_3_guideline_ppv_mm_s(building_type: str, frequency_hz: object) -> fl
         raise InputError(f"frequency_hz = {first:g} Hz is out of range; allowed range [0, inf) Hz")
     values = np.interp(f, _DIN4150_3_NODES_HZ, _DIN4150_3_TABLE1_MM_S[building_type])
     return _out(values)
+
+
+# ------------------------------------------------------ where a limit is met, over distance
+
+@dataclass(frozen=True)
+class LimitCheck:
+    """Where a limit is met. ``status``: "everywhere" (met at every distance of the
+    result), "beyond" (met at every distance >= ``distance_m``), "nowhere" (exceeded at the
+    farthest distance of the result)."""
+
+    status: str
+    distance_m: float | None
+    range_m: tuple[float, float]
+
+    def text(self) -> str:
+        lo, hi = self.range_m
+        if self.status == "everywhere":
+            return f"met at every distance ({lo:g}-{hi:g} m)"
+        if self.status == "nowhere":
+            return f"not met within {hi:g} m"
+        return f"met beyond {self.distance_m:.1f} m"
+
+
+def limit_distance(distances_m, values, limit: float) -> LimitCheck:
+    """The distance beyond which ``values`` (over ``distances_m``, ascending) stay at or
+    below ``limit``: log-log interpolation between the last receiver above the limit and
+    the next one."""
+    d = np.asarray(distances_m, dtype=float)
+    v = np.asarray(values, dtype=float)
+    rng = (float(d[0]), float(d[-1]))
+    above = np.flatnonzero(v > limit)
+    if above.size == 0:
+        return LimitCheck("everywhere", float(d[0]), rng)
+    i = int(above[-1])
+    if i == len(d) - 1:
+        return LimitCheck("nowhere", None, rng)
+    v0, v1 = v[i], v[i + 1]
+    if v0 > 0 and v1 > 0 and v0 != v1:
+        t = math.log(v0 / limit) / math.log(v0 / v1)
+        x = math.exp(math.log(d[i]) + t * (math.log(d[i + 1]) - math.log(d[i])))
+    else:
+        x = d[i + 1]
+    return LimitCheck("beyond", float(min(max(x, d[i]), d[i + 1])), rng)

@@ -32,9 +32,11 @@ from highfi.indicators import (
     AREA_CATEGORIES,
     BUILDING_TYPES,
     PERIODS,
+    LimitCheck,
     din4150_2_limits,
     din4150_3_guideline_ppv_mm_s,
     dominant_frequency_hz,
+    limit_distance,
 )
 from highfi.road import DEFAULTS
 from highfi.scenario import COMPONENTS, SCENARIO_KEYS, Scenario
@@ -274,47 +276,6 @@ def full_solver_estimate(scenario: Scenario, history_distances_m) -> Estimate:
 
 
 # ---------------------------------------------------------------------------- limits
-
-@dataclass(frozen=True)
-class LimitCheck:
-    """Where a limit is met. ``status``: "everywhere" (met at every distance of the
-    result), "beyond" (met at every distance >= ``distance_m``), "nowhere" (exceeded at the
-    farthest distance of the result)."""
-
-    status: str
-    distance_m: float | None
-    range_m: tuple[float, float]
-
-    def text(self) -> str:
-        lo, hi = self.range_m
-        if self.status == "everywhere":
-            return f"met at every distance ({lo:g}-{hi:g} m)"
-        if self.status == "nowhere":
-            return f"not met within {hi:g} m"
-        return f"met beyond {self.distance_m:.1f} m"
-
-
-def limit_distance(distances_m, values, limit: float) -> LimitCheck:
-    """The distance beyond which ``values`` (over ``distances_m``, ascending) stay at or
-    below ``limit``: log-log interpolation between the last receiver above the limit and
-    the next one."""
-    d = np.asarray(distances_m, dtype=float)
-    v = np.asarray(values, dtype=float)
-    rng = (float(d[0]), float(d[-1]))
-    above = np.flatnonzero(v > limit)
-    if above.size == 0:
-        return LimitCheck("everywhere", float(d[0]), rng)
-    i = int(above[-1])
-    if i == len(d) - 1:
-        return LimitCheck("nowhere", None, rng)
-    v0, v1 = v[i], v[i + 1]
-    if v0 > 0 and v1 > 0 and v0 != v1:
-        t = math.log(v0 / limit) / math.log(v0 / v1)
-        x = math.exp(math.log(d[i]) + t * (math.log(d[i + 1]) - math.log(d[i])))
-    else:
-        x = d[i + 1]
-    return LimitCheck("beyond", float(min(max(x, d[i]), d[i + 1])), rng)
-
 
 def value_at(distances_m, values, distance_m: float) -> float | None:
     """Log-log interpolation of ``values`` at ``distance_m``; None outside the range."""

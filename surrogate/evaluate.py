@@ -13,6 +13,12 @@ scaled features and ln outputs) and writes:
 
 Relative error = |predicted / full solver - 1| in linear units. The DESIGN.md target is
 median <= 1.5 % and 95th percentile <= 5 % for every indicator, component and distance.
+
+What a planner reads off a curve is where a limit is met. :func:`limit_distance_table`
+measures that directly: for each DIN limit of :data:`PLANNING_LIMITS` and each test
+scenario, the distance beyond which the "max" component stays at or below the limit
+(``highfi.indicators.limit_distance``, as the app computes it), from the model and from the
+full solver. It is written to errors.json ("limits"), limits.csv and limit_distance.png.
 """
 
 from __future__ import annotations
@@ -26,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from highfi.errors import InputError
+from highfi.indicators import din4150_2_limits, din4150_3_guideline_ppv_mm_s, limit_distance
 from surrogate import domain
 from surrogate.dataset import arrays, dataset_hash, load_dataset
 from surrogate.metrics import relative_error
@@ -36,6 +43,18 @@ TARGET_MEDIAN = 0.015
 TARGET_P95 = 0.05
 N_D = len(domain.DISTANCES)
 N_C = len(domain.OUT_COMPONENTS)
+
+# The limits a planner checks (name, indicator, limit in m/s), each against the "max"
+# component: DIN 4150-2 Table 1 A_u and A_o for residential areas (KB_F,max), and DIN 4150-3
+# Table 1 below 10 Hz (PPV; the lowest values of the table, what a truck's 2-10 Hz content
+# is held to) for dwellings and for sensitive buildings.
+PLANNING_LIMITS: tuple[tuple[str, str, float], ...] = (
+    *((f"DIN 4150-2 residential {p} {k}", "kbf_max", 1e-3 * din4150_2_limits("residential", p)[k])
+      for p in ("day", "night") for k in ("A_u", "A_o")),
+    *((f"DIN 4150-3 {b} (< 10 Hz)", "ppv", 1e-3 * float(din4150_3_guideline_ppv_mm_s(b, 5.0)))
+      for b in ("residential", "sensitive")),
+)
+LIMIT_TOLERANCE_M = 1.0   # a limit distance this much too short counts as "unsafe"
 
 
 def _scaled(x: np.ndarray, bounds) -> np.ndarray:
@@ -109,6 +128,56 @@ def error_table(y_true: np.ndarray, y_pred: np.ndarray, model_name: str) -> list
     return rows
 
 
+def limit_distances(y: np.ndarray, indicator: str, limit_m_s: float) -> np.ndarray:
+    """Per scenario (rows of ``y``, the 184 outputs in m/s), the distance (m) beyond which
+    the "max" component of ``indicator`` stays at or below ``limit_m_s``: the first
+    distance (2 m) where it is met everywhere, ``inf`` where it is not met within the
+    last one (24 m)."""
+    ind = domain.INDICATORS.index(indicator)
+    j0 = ind * N_C * N_D + (N_C - 1) * N_D
+    out = np.empty(len(y))
+    for i, row in enumerate(np.asarray(y)[:, j0:j0 + N_D]):
+        chk = limit_distance(domain.DISTANCES, row, limit_m_s)
+        out[i] = np.inf if chk.status == "nowhere" else chk.distance_m
+    return out
+
+
+def limit_distance_table(y_true: np.ndarray, preds: dict[str, np.ndarray],
+                         limits=PLANNING_LIMITS, tol_m: float = LIMIT_TOLERANCE_M) -> list[dict]:
+    """One row per (model, limit). ``status_agree``: the fraction of all scenarios in which
+    model and full solver give the same verdict (met at every distance, met beyond some
+    distance, not met within 24 m). Over the ``n_inside`` scenarios in which the solver's
+    limit distance lies inside the receiver range (met beyond some distance between 2 and
+    24 m): the median and 95th percentile of the |error| of the model's limit distance (m;
+    "not met within 24 m" taken as 24 m), the fraction ``agree`` in which it is at most
+    ``tol_m``, and the fraction ``unsafe`` in which the model puts the limit distance more
+    than ``tol_m`` closer to the road than the solver does."""
+    d0, d1 = float(domain.DISTANCES[0]), float(domain.DISTANCES[-1])
+
+    def verdict(d):
+        return np.where(d <= d0, 0, np.where(np.isinf(d), 2, 1))
+
+    rows = []
+    for name, indicator, limit in limits:
+        true_d = limit_distances(y_true, indicator, limit)
+        inside = (true_d > d0) & np.isfinite(true_d)
+        n = int(inside.sum())
+        for model_name, p in preds.items():
+            pred_d = limit_distances(p, indicator, limit)
+            t, q = true_d[inside], np.minimum(pred_d[inside], d1)
+            err = np.abs(q - t)
+            rows.append({
+                "model": model_name, "limit": name, "indicator": indicator,
+                "component": "max", "limit_mm_s": 1e3 * limit, "n_scenarios": len(y_true),
+                "status_agree": float(np.mean(verdict(true_d) == verdict(pred_d))),
+                "n_inside": n,
+                "median_error_m": float(np.median(err)) if n else float("nan"),
+                "p95_error_m": float(np.quantile(err, 0.95)) if n else float("nan"),
+                "agree": float(np.mean(err <= tol_m)) if n else float("nan"),
+                "unsafe": float(np.mean(q < t - tol_m)) if n else float("nan")})
+    return rows
+
+
 def evaluate(model_dir, data_dir, out_dir, *, baselines=("knn", "gp"),
              gp_max_train: int = 500, plots: bool = True, echo=print) -> dict:
     """Evaluate a checkpoint on the test split of a training set; write the tables and
@@ -144,19 +213,23 @@ def evaluate(model_dir, data_dir, out_dir, *, baselines=("knn", "gp"),
                          "overall_median": float(np.median(relative_error(y[te], p))),
                          "meets_target": bool(worst_med <= TARGET_MEDIAN
                                               and worst_p95 <= TARGET_P95)}
+    limits = limit_distance_table(y[te], preds)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    with (out / "errors.csv").open("w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
+    for fname, table in (("errors.csv", rows), ("limits.csv", limits)):
+        with (out / fname).open("w", newline="") as fh:
+            w = csv.DictWriter(fh, fieldnames=list(table[0]))
+            w.writeheader()
+            w.writerows(table)
     doc = {"n_train": int(len(tr)), "n_test": int(len(te)), "soil": model.soil,
            "targets": {"median": TARGET_MEDIAN, "p95": TARGET_P95},
-           "summary": summary, "rows": rows}
+           "summary": summary, "rows": rows, "limits": limits,
+           "limit_tolerance_m": LIMIT_TOLERANCE_M}
     (out / "errors.json").write_text(json.dumps(doc, indent=1) + "\n")
     if plots:
         _parity_plot(out / "parity.png", y[te], preds)
         _distance_plot(out / "error_vs_distance.png", rows)
+        _limit_plot(out / "limit_distance.png", y[te], preds["mlp"])
     if echo is not None:
         echo(f"test split: {len(te)} scenarios (trained on {len(tr)}); relative error "
              f"|pred/true - 1| over every indicator, component and distance:")
@@ -165,8 +238,17 @@ def evaluate(model_dir, data_dir, out_dir, *, baselines=("knn", "gp"),
                  f"{100 * s['worst_p95']:6.2f} %, overall median "
                  f"{100 * s['overall_median']:6.2f} %  (target {100 * TARGET_MEDIAN:g} % / "
                  f"{100 * TARGET_P95:g} %: {'met' if s['meets_target'] else 'NOT met'})")
-        echo(f"wrote {out / 'errors.csv'}, errors.json"
-             + (", parity.png, error_vs_distance.png" if plots else ""))
+        echo(f"where the limits are met (\"max\" component; verdict: met everywhere / beyond / "
+             f"not within 24 m; distance error over the scenarios whose limit distance is "
+             f"inside 2-24 m; unsafe: more than {LIMIT_TOLERANCE_M:g} m too short):")
+        for r in limits:
+            echo(f"  {r['model']:>4}: {r['limit']:<34} {r['limit_mm_s']:5.2f} mm/s  verdict "
+                 f"{100 * r['status_agree']:5.1f} %; {r['n_inside']:4d} inside: |error| median "
+                 f"{r['median_error_m']:5.2f} m, p95 {r['p95_error_m']:5.2f} m, within "
+                 f"{LIMIT_TOLERANCE_M:g} m {100 * r['agree']:5.1f} %, unsafe "
+                 f"{100 * r['unsafe']:4.1f} %")
+        echo(f"wrote {out / 'errors.csv'}, errors.json, limits.csv"
+             + (", parity.png, error_vs_distance.png, limit_distance.png" if plots else ""))
     return doc
 
 
@@ -220,6 +302,39 @@ def _distance_plot(path: Path, rows) -> None:
         ax.grid(alpha=0.3, which="both")
     axes[0].set_ylabel("relative error on the test split [%]")
     axes[1].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _limit_plot(path: Path, y_true, y_pred) -> None:
+    """Model against full-solver limit distance, one panel per limit of
+    :data:`PLANNING_LIMITS`; "not met within 24 m" drawn at 25 m."""
+    plt = _plt()
+    n = len(PLANNING_LIMITS)
+    ncol = 3
+    fig, axes = plt.subplots((n + ncol - 1) // ncol, ncol, figsize=(11, 3.6 * ((n + 2) // 3)),
+                             squeeze=False)
+    d0, d1 = float(domain.DISTANCES[0]), float(domain.DISTANCES[-1])
+    for ax, (name, indicator, limit) in zip(axes.ravel(), PLANNING_LIMITS, strict=False):
+        t = np.minimum(limit_distances(y_true, indicator, limit), d1 + 1)
+        p = np.minimum(limit_distances(y_pred, indicator, limit), d1 + 1)
+        sel = (t > d0) | (p > d0)
+        ax.plot(t[sel], p[sel], "o", ms=2.5, alpha=0.4)
+        ax.plot([d0, d1 + 1], [d0, d1 + 1], "k-", lw=0.8)
+        for s in (-LIMIT_TOLERANCE_M, LIMIT_TOLERANCE_M):
+            ax.plot([d0, d1 + 1], [d0 + s, d1 + 1 + s], "k:", lw=0.6)
+        ax.set_title(f"{name}\n{'KB_F,max' if indicator == 'kbf_max' else 'PPV'} "
+                     f"<= {1e3 * limit:g} mm/s ({int(sel.sum())} scenarios)", fontsize=8)
+        ax.set_xlabel("full solver: met beyond [m]", fontsize=8)
+        ax.set_ylabel("surrogate: met beyond [m]", fontsize=8)
+        ax.set_xlim(d0 - 0.5, d1 + 1.5)
+        ax.set_ylim(d0 - 0.5, d1 + 1.5)
+        ax.grid(alpha=0.3)
+    for ax in axes.ravel()[n:]:
+        ax.set_visible(False)
+    fig.suptitle("Where the limit is met, surrogate against full solver (test split; "
+                 "25 m = not met within 24 m)", fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -273,3 +273,33 @@ def test_refuses_bad_safetensors(trained, tmp_path):
     (ckpt / META_FILE).write_text(json.dumps(m))
     with pytest.raises(InputError, match="cannot be read"):
         load_model(ckpt)
+
+
+def test_limit_distance_table_against_a_power_law():
+    """y = a / r at every output: the limit distance of a limit L is a / L exactly (the
+    log-log interpolation is exact for a power law), so a prediction 1.1 y puts it 0.1 a / L
+    too far (never unsafe) and 0.8 y 0.2 a / L too close (unsafe where that exceeds 1 m)."""
+    from surrogate.evaluate import limit_distance_table
+
+    rng = np.random.default_rng(3)
+    limit = 1e-4
+    a = limit * rng.uniform(2.1, 23.0, 200)     # true limit distance 2.1-23 m
+    r = domain.DISTANCES
+    y = np.tile(a[:, None] / r[None, :], (1, 8))
+    assert y.shape == (200, domain.N_OUTPUTS)
+    d = a / limit
+    rows = limit_distance_table(y, {"high": 1.1 * y, "low": 0.8 * y},
+                                limits=(("test limit", "kbf_max", limit),), tol_m=1.0)
+    high, low = rows
+    assert high["n_inside"] == low["n_inside"] == 200
+    over = np.minimum(1.1 * d, 24.0) - d
+    assert high["median_error_m"] == pytest.approx(np.median(over), rel=1e-9)
+    assert high["p95_error_m"] == pytest.approx(np.quantile(over, 0.95), rel=1e-9)
+    assert high["unsafe"] == 0.0 and high["agree"] == pytest.approx(np.mean(over <= 1.0))
+    assert low["median_error_m"] == pytest.approx(np.median(0.2 * d), rel=1e-9)
+    assert low["unsafe"] == pytest.approx(np.mean(0.2 * d > 1.0))
+    # the verdict "met beyond" is the same wherever both limit distances are inside 2-24 m
+    assert low["status_agree"] == pytest.approx(np.mean(0.8 * d > 2.0))
+    # a limit above every value: met everywhere for both, no scenario inside
+    (top,) = limit_distance_table(y, {"high": 1.1 * y}, limits=(("top", "ppv", 1.0),))
+    assert top["status_agree"] == 1.0 and top["n_inside"] == 0

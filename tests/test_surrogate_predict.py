@@ -189,10 +189,12 @@ def test_cli_dataset_train_evaluate(tmp_path, capsys):
                  "--gp-max-train", "40"]) == 0
     out = capsys.readouterr().out
     assert "mlp:" in out and "knn:" in out and "gp:" in out
-    assert {p.name for p in e.iterdir()} == {"errors.csv", "errors.json", "parity.png",
-                                             "error_vs_distance.png"}
+    assert {p.name for p in e.iterdir()} == {"errors.csv", "errors.json", "limits.csv",
+                                             "parity.png", "error_vs_distance.png",
+                                             "limit_distance.png"}
     doc = json.loads((e / "errors.json").read_text())
     assert len(doc["rows"]) == 3 * 184 and set(doc["summary"]) == {"mlp", "knn", "gp"}
+    assert len(doc["limits"]) == 3 * 6 and "DIN 4150-2 residential night A_u" in out
     assert (e / "parity.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert main(["train", "--data", str(tmp_path / "nothing"), "--out", str(m)]) == 2
     with pytest.raises(SystemExit) as exc:  # argparse's own errors: status 2
