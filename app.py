@@ -191,8 +191,7 @@ def show_estimate(est: core.Estimate, inp: dict, label_note: str) -> list[dict]:
                                    ("A_o", rows[2]["value_mm_s"])],
         title=f"KB_F,max versus distance - {label_note}"), width="stretch")
     if est.band is not None:
-        st.caption(f"Shaded: ensemble band of the 'max' curve (geometric mean x "
-                   f"exp(+-{core.BAND_SIGMAS:g} spread)).")
+        st.caption(f"Shaded around the 'max' curve: {est.band_note}.")
     import pandas as pd
 
     # st.table, not st.dataframe: a static table draws much faster in the browser
@@ -376,7 +375,7 @@ def page(t_start: float) -> None:
         primary, note = sur, "surrogate"
         st.success(f"**Source: {core.source_label(sur.source)}**, inside its domain of "
                    f"validity (largest ensemble spread "
-                   f"{100 * max(max(sur.band['ppv_rel']), max(sur.band['kbf_max_rel'])):.2g} %"
+                   f"{100 * max(max(sur.spread['ppv_rel']), max(sur.spread['kbf_max_rel'])):.2g} %"
                    f"). Use 'Validate with full solver' for a full-solver run.")
     elif full is not None:
         primary, note = full, "full solver"

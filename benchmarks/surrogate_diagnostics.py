@@ -1,7 +1,7 @@
 """Why the surrogate misses its accuracy target: fit, regime and data-size diagnostics.
 
 Run: python benchmarks/surrogate_diagnostics.py [--model data/models/ducarne2017]
-         [--data data/datasets/ducarne2017] [--learning-curve] [--out FILE.json]
+         [--data data/datasets/ducarne2017] [--learning-curve] [--smoothness] [--out FILE.json]
 
 Prints, for the registered model and its training set:
 1. the median relative error |pred/true - 1| (all 184 outputs) on the train, validation
@@ -11,7 +11,11 @@ Prints, for the registered model and its training set:
    (lowest contact force / static force of either axle): below lift-off the whole chain
    (linear vehicle on the effective profile, linear ground) is linear in the profile;
 3. with --learning-curve: the same ensemble retrained (defaults of ``surrogate train``)
-   on 25 %, 50 % and 100 % of the training rows, validation and test split unchanged.
+   on 25 %, 50 % and 100 % of the training rows, validation and test split unchanged;
+4. with --smoothness: is there numerical noise in the training targets? 21-point sweeps of
+   speed (40-41 km/h) and length (3.00-3.05 m) through the full solver, and how far each
+   of the 184 outputs departs from a cubic in the swept input (ln units): a noise floor
+   would show there, and would bound what any surrogate can reach.
 """
 
 from __future__ import annotations
@@ -22,7 +26,7 @@ import time
 
 import numpy as np
 
-from highfi.pipeline import get_green, scenario_loads
+from highfi.pipeline import get_green, run, scenario_loads
 from highfi.road import Hump
 from highfi.scenario import Scenario
 from highfi.vehicle import get_vehicle
@@ -52,6 +56,7 @@ def main() -> None:
     p.add_argument("--model", default="data/models/ducarne2017")
     p.add_argument("--data", default="data/datasets/ducarne2017")
     p.add_argument("--learning-curve", action="store_true")
+    p.add_argument("--smoothness", action="store_true")
     p.add_argument("--out", default=None, help="write the figures as JSON here")
     args = p.parse_args()
     model = load_model(args.model)
@@ -80,9 +85,11 @@ def main() -> None:
                         ("a wheel lifts off", ratio <= 1e-9)):
         e = float(np.median(rel[mask])) if mask.any() else float("nan")
         q = float(np.quantile(rel[mask], 0.95)) if mask.any() else float("nan")
-        out["lift_off"][label] = {"n": int(mask.sum()), "median": e, "p95": q}
+        w = float(np.quantile(rel[mask], 0.95, axis=0).max()) if mask.any() else float("nan")
+        out["lift_off"][label] = {"n": int(mask.sum()), "median": e, "p95": q,
+                                  "worst_column_p95": w}
         print(f"   {label:28s} {int(mask.sum()):4d} scenarios: median {100 * e:5.2f} %, "
-              f"p95 {100 * q:5.1f} %")
+              f"p95 {100 * q:5.1f} %, worst column p95 {100 * w:5.1f} %")
 
     if args.learning_curve:
         print("3. learning curve (ensemble retrained on part of the training rows)")
@@ -101,6 +108,30 @@ def main() -> None:
             out["learning_curve"].append({"n_train": int(len(tr)), "test_median": e})
             print(f"   {len(tr):5d} training scenarios: test median {100 * e:5.2f} % "
                   f"({time.perf_counter() - t0:.0f} s)", flush=True)
+    if args.smoothness:
+        print("4. smoothness of the targets (full solver, 21-point sweeps, watts 60 mm, "
+              "tyre x2)")
+        out["smoothness"] = {}
+        for name, values, make in (
+                ("speed 40-41 km/h", np.linspace(40.0, 41.0, 21),
+                 lambda u: Scenario(Hump("watts", 0.06, 3.0), u / 3.6, 2.0)),
+                ("length 3.00-3.05 m", np.linspace(3.0, 3.05, 21),
+                 lambda u: Scenario(Hump("watts", 0.06, u), 40 / 3.6, 2.0))):
+            logs = np.array([np.log(np.concatenate(
+                [np.concatenate([r.ppv_m_s[c] for c in domain.OUT_COMPONENTS]),
+                 np.concatenate([r.kbf_max_m_s[c] for c in domain.OUT_COMPONENTS])]))
+                for r in (run(make(u), green=gf) for u in values)])
+            u = (values - values.mean()) / np.ptp(values)
+            basis = np.vander(u, 4)
+            coef, *_ = np.linalg.lstsq(basis, logs, rcond=None)
+            res = np.abs(logs - basis @ coef)
+            change = np.abs(logs[-1] - logs[0])
+            out["smoothness"][name] = {"residual_median": float(np.median(res)),
+                                       "residual_max": float(res.max()),
+                                       "change_median": float(np.median(change))}
+            print(f"   {name}: departure from a cubic median {100 * np.median(res):.4f} %, "
+                  f"max {100 * res.max():.3f} %; change over the sweep median "
+                  f"{100 * np.median(change):.2f} %")
     if args.out:
         with open(args.out, "w") as fh:
             json.dump(out, fh, indent=2)

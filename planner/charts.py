@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from planner.core import BAND_SIGMAS, COMPONENTS_MAX, INDICATORS, spectrum
+from planner.core import COMPONENTS_MAX, INDICATORS, spectrum
 
 COMPONENT_COLOURS = {"x": "#1f77b4", "y": "#2ca02c", "z": "#ff7f0e", "max": "#000000"}
 LIMIT_COLOURS = ("#d62728", "#9467bd", "#8c564b")
@@ -60,7 +60,8 @@ def _spec(layers: list[dict], title: str | None, height: int = HEIGHT,
 def indicator_chart(doc: dict, indicator: str, band: dict | None = None,
                     limits=(), title: str | None = None) -> dict:
     """Components x, y, z and "max" of one result versus distance, log scale; the ensemble
-    band (geometric mean x exp(+-2 spread)) around "max"; limits as dashed rules."""
+    band (value x exp(+-band), ln half-widths per distance: :class:`planner.core.Estimate`)
+    around "max"; limits as dashed rules."""
     key, name = INDICATORS[indicator]
     d = [float(x) for x in doc["distances_m"]]
     rows = [{"distance_m": x, "component": c, "value": float(doc[key][c][i])}
@@ -69,7 +70,7 @@ def indicator_chart(doc: dict, indicator: str, band: dict | None = None,
     rel = (band or {}).get(f"{indicator}_rel")
     if rel is not None:
         m = np.asarray(doc[key]["max"], dtype=float)
-        s = BAND_SIGMAS * np.asarray(rel, dtype=float)
+        s = np.asarray(rel, dtype=float)
         layers.append({
             "data": {"values": [{"distance_m": x, "lo": float(lo), "hi": float(hi)}
                                 for x, lo, hi in zip(d, m * np.exp(-s), m * np.exp(s),

@@ -5,7 +5,8 @@
   (``data/soils/*.toml``), with what each one lacks and the command that supplies it;
 * a Scenario from the widget values (``highfi.Scenario.from_dict``: bad input raises
   ``InputError`` whose message names parameter, value, allowed range and unit);
-* the surrogate estimate with its ensemble band and the reasons, if any, to fall back to
+* the surrogate estimate with its band (the checkpoint's calibrated interval, else +-2
+  ensemble spreads) and the reasons, if any, to fall back to
   the full solver (outside the training box, untrained vehicle, ensemble spread above the
   checkpoint's threshold or above the app's own threshold);
 * the full-solver estimate (``highfi.pipeline.run``) with velocity histories at every
@@ -59,7 +60,7 @@ DEFAULT_INPUTS = {"soil": "ducarne2017", "vehicle": "volvo-fl6", "shape": "flat-
 # The app falls back to the full solver when the ensemble spread (std of ln over the
 # members, about a relative uncertainty) of PPV or KB_F,max "max" exceeds this anywhere.
 DEFAULT_MAX_UNCERTAINTY = 0.10
-BAND_SIGMAS = 2.0  # the drawn ensemble band: geometric mean x exp(+-2 spread)
+BAND_SIGMAS = 2.0  # band of a checkpoint without a calibrated interval: x exp(+-2 spread)
 
 
 # ---------------------------------------------------------------------------- soils
@@ -219,13 +220,16 @@ def source_label(source: str) -> str:
 
 @dataclass
 class Estimate:
-    """One answer for one scenario: the result document, the ensemble band (spread of ln
-    per distance, surrogate only), why the surrogate should not be trusted (empty if it
-    can), and velocity histories (full solver only: ``t_s``, ``distances_m``,
-    ``velocity_mm_s`` (3, n_dist, nt))."""
+    """One answer for one scenario: the result document; surrogate only: the band (ln
+    half-width per distance of the "max" curves: value x exp(+-band)), what it is
+    (``band_note``) and the ensemble spread (std of ln over the members) it comes from;
+    why the surrogate should not be trusted (empty if it can); velocity histories (full
+    solver only: ``t_s``, ``distances_m``, ``velocity_mm_s`` (3, n_dist, nt))."""
 
     doc: dict
     band: dict[str, list[float]] | None = None
+    band_note: str = ""
+    spread: dict[str, list[float]] | None = None
     reasons: list[str] = field(default_factory=list)
     histories: dict | None = None
     seconds: float = 0.0
@@ -246,20 +250,32 @@ def surrogate_estimate(model, scenario: Scenario,
 
     res = model.predict([scenario])[0]
     shape_idx, cont = domain.scenario_inputs([scenario])
-    spread = model.predict_arrays(shape_idx, cont).spread.reshape(
-        len(domain.INDICATORS), len(domain.OUT_COMPONENTS), len(domain.DISTANCES))
+    pred = model.predict_arrays(shape_idx, cont)
+    shape = (len(domain.INDICATORS), len(domain.OUT_COMPONENTS), len(domain.DISTANCES))
     j = domain.OUT_COMPONENTS.index("max")
-    band = {"ppv_rel": [float(x) for x in spread[0, j]],
-            "kbf_max_rel": [float(x) for x in spread[1, j]]}
+    sp = pred.spread.reshape(shape)[:, j]
+    spread = {"ppv_rel": [float(x) for x in sp[0]], "kbf_max_rel": [float(x) for x in sp[1]]}
+    if pred.half_width_ln is None:
+        half = BAND_SIGMAS * sp
+        note = (f"ensemble band, x exp(+-{BAND_SIGMAS:g} spread): not calibrated (this "
+                "checkpoint has no calibrated interval; surrogate calibrate adds one)")
+    else:
+        half = pred.half_width_ln.reshape(shape)[:, j]
+        cov = ((model.meta.get("metrics") or {}).get("test") or {}).get("interval") or {}
+        note = (f"calibrated {100 * model.interval_level:g} % interval (split conformal, on "
+                "the validation split)"
+                + (f"; it held the full solver's value in {100 * cov['overall']:.1f} % of the "
+                   "test cases" if cov.get("overall") is not None else ""))
+    band = {"ppv_rel": [float(x) for x in half[0]], "kbf_max_rel": [float(x) for x in half[1]]}
     reasons: list[str] = []
     if not res.in_domain:
         reasons = list(model.domain_report(scenario)) or [
             "outside the surrogate's domain of validity"]
-    worst = max(max(band["ppv_rel"]), max(band["kbf_max_rel"]))
+    worst = max(max(spread["ppv_rel"]), max(spread["kbf_max_rel"]))
     if worst > max_uncertainty:
         reasons.append(f"ensemble uncertainty {100 * worst:.3g} % above the app's threshold "
                        f"{100 * max_uncertainty:.3g} %")
-    return Estimate(res.to_dict(), band, reasons)
+    return Estimate(res.to_dict(), band=band, band_note=note, spread=spread, reasons=reasons)
 
 
 def full_solver_estimate(scenario: Scenario, history_distances_m) -> Estimate:
@@ -272,7 +288,7 @@ def full_solver_estimate(scenario: Scenario, history_distances_m) -> Estimate:
     if h is not None:
         hist = {"t_s": np.asarray(h.t_s), "distances_m": np.asarray(h.distances_m),
                 "velocity_mm_s": 1e3 * np.asarray(h.velocity_m_s)}
-    return Estimate(res.to_dict(), None, [], hist)
+    return Estimate(res.to_dict(), histories=hist)
 
 
 # ---------------------------------------------------------------------------- limits
@@ -313,7 +329,7 @@ def assessment(doc: dict, building_type: str, frequency_hz: float, area: str,
 
 def result_frame(doc: dict, band: dict | None = None, label: str | None = None):
     """One row per distance (pandas DataFrame): PPV and KB_F,max per component (mm/s),
-    band, source, scenario."""
+    the band of the "max" curves (ln half-width, ``*_max_band_ln``), source, scenario."""
     import pandas as pd
 
     cols: dict[str, object] = {"distance_m": doc["distances_m"]}
@@ -323,7 +339,7 @@ def result_frame(doc: dict, band: dict | None = None, label: str | None = None):
             cols[f"{stem}_{c}_mm_s"] = doc[key][c]
     if band:
         for k, v in band.items():
-            cols[f"{k}_spread"] = v
+            cols[f"{k.removesuffix('_rel')}_max_band_ln"] = v
     df = pd.DataFrame(cols)
     df.insert(0, "source", doc["source"])
     for k, v in reversed(list(doc["scenario"].items())):

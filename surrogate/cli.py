@@ -157,6 +157,13 @@ def cmd_evaluate(args) -> int:
     return 0
 
 
+def cmd_calibrate(args) -> int:
+    from surrogate.train import calibrate_dir
+
+    calibrate_dir(args.model, args.data, args.level)
+    return 0
+
+
 def cmd_retrain(args) -> int:
     from surrogate.retrain import retrain
 
@@ -209,6 +216,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--gp-max-train", type=int, default=500,
                    help="training subsample of the Gaussian process (500)")
     p.set_defaults(func=cmd_evaluate)
+
+    p = sub.add_parser("calibrate", help="calibrated interval of a checkpoint from its "
+                       "validation split (surrogate train does this itself)")
+    p.add_argument("--model", type=Path, required=True, help="checkpoint directory")
+    p.add_argument("--data", type=Path, required=True, help="its training set")
+    p.add_argument("--level", type=float, default=0.95,
+                   help="probability that the interval holds the full solver's value (0.95)")
+    p.set_defaults(func=cmd_calibrate)
 
     p = sub.add_parser("retrain", help="new soil end to end: Green's functions, training "
                        "set, training, evaluation, registration (resumable)")

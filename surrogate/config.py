@@ -27,6 +27,7 @@ class TrainConfig:
     #                                   1 is fastest for these small matrices on a shared CPU
     spread_quantile: float = 0.99     # threshold = factor x this quantile of the validation
     spread_factor: float = 2.0        # scenarios' largest ensemble spread
+    interval_level: float = 0.95      # the calibrated interval (split conformal, validation)
     max_seconds: float | None = None  # wall-time cap (a safety net: a run stopped by it is
     #                                   not reproducible; history records "stopped_by")
 
@@ -36,6 +37,8 @@ class TrainConfig:
         check_range("test_fraction", self.test_fraction, 0.0, 0.5, "(-)")
         check_range("batch_size", self.batch_size, 1, 1e6, "rows")
         check_range("max_epochs", self.max_epochs, 1, 1e7, "epochs")
+        check_range("interval_level", self.interval_level, 0.0, 1.0, "(-)", lo_open=True,
+                    hi_open=True)
 
     @property
     def model_config(self):

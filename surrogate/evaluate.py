@@ -19,6 +19,8 @@ measures that directly: for each DIN limit of :data:`PLANNING_LIMITS` and each t
 scenario, the distance beyond which the "max" component stays at or below the limit
 (``highfi.indicators.limit_distance``, as the app computes it), from the model and from the
 full solver. It is written to errors.json ("limits"), limits.csv and limit_distance.png.
+The checkpoint's calibrated interval (from the validation split) is checked on the test
+split: errors.json "summary" -> "mlp" -> "interval".
 """
 
 from __future__ import annotations
@@ -35,7 +37,7 @@ from highfi.errors import InputError
 from highfi.indicators import din4150_2_limits, din4150_3_guideline_ppv_mm_s, limit_distance
 from surrogate import domain
 from surrogate.dataset import arrays, dataset_hash, load_dataset
-from surrogate.metrics import relative_error
+from surrogate.metrics import interval_coverage, relative_error
 from surrogate.predict import load_model
 from surrogate.train import split_of
 
@@ -128,6 +130,18 @@ def error_table(y_true: np.ndarray, y_pred: np.ndarray, model_name: str) -> list
     return rows
 
 
+def interval_summary(pred, y_true: np.ndarray, level: float | None) -> dict:
+    """How the calibrated interval of a prediction (``pred.half_width_ln``, from the
+    validation split) does on the test split: ``coverage`` (fraction of test cells whose
+    full-solver value is inside it), ``worst_coverage`` (lowest over the 184 columns) and
+    ``median_factor`` (median of exp(half-width): the interval is value x/ that)."""
+    if pred.half_width_ln is None:
+        return {"level": None, "coverage": None, "worst_coverage": None, "median_factor": None}
+    cov = interval_coverage(np.abs(np.log(pred.value_m_s / y_true)), pred.half_width_ln)
+    return {"level": level, "coverage": float(cov.mean()), "worst_coverage": float(cov.min()),
+            "median_factor": float(np.exp(np.median(pred.half_width_ln)))}
+
+
 def limit_distances(y: np.ndarray, indicator: str, limit_m_s: float) -> np.ndarray:
     """Per scenario (rows of ``y``, the 184 outputs in m/s), the distance (m) beyond which
     the "max" component of ``indicator`` stays at or below ``limit_m_s``: the first
@@ -197,7 +211,8 @@ def evaluate(model_dir, data_dir, out_dir, *, baselines=("knn", "gp"),
         raise InputError("evaluate: the test split of this dataset is empty "
                          f"(test_fraction = {split['test_fraction']})")
     shape_idx, cont, y = arrays(df)
-    preds = {"mlp": model.predict_arrays(shape_idx[te], cont[te]).value_m_s}
+    mlp = model.predict_arrays(shape_idx[te], cont[te])
+    preds = {"mlp": mlp.value_m_s}
     x = _scaled(domain.features(shape_idx, cont), model.bounds)
     for name, f in fit_baselines(x[tr], np.log(y[tr]), names=baselines,
                                  gp_max_train=gp_max_train, seed=split["seed"]).items():
@@ -213,6 +228,7 @@ def evaluate(model_dir, data_dir, out_dir, *, baselines=("knn", "gp"),
                          "overall_median": float(np.median(relative_error(y[te], p))),
                          "meets_target": bool(worst_med <= TARGET_MEDIAN
                                               and worst_p95 <= TARGET_P95)}
+    summary["mlp"]["interval"] = interval_summary(mlp, y[te], model.interval_level)
     limits = limit_distance_table(y[te], preds)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -238,6 +254,14 @@ def evaluate(model_dir, data_dir, out_dir, *, baselines=("knn", "gp"),
                  f"{100 * s['worst_p95']:6.2f} %, overall median "
                  f"{100 * s['overall_median']:6.2f} %  (target {100 * TARGET_MEDIAN:g} % / "
                  f"{100 * TARGET_P95:g} %: {'met' if s['meets_target'] else 'NOT met'})")
+        iv = summary["mlp"]["interval"]
+        if iv["level"] is None:
+            echo("   the checkpoint has no calibrated interval (surrogate calibrate adds one)")
+        else:
+            echo(f"  calibrated {100 * iv['level']:g} % interval of the mlp: holds the full "
+                 f"solver's value in {100 * iv['coverage']:.1f} % of the test cells "
+                 f"({100 * iv['worst_coverage']:.1f} % in the worst column); median width "
+                 f"x/ {iv['median_factor']:.3f}")
         echo(f"where the limits are met (\"max\" component; verdict: met everywhere / beyond / "
              f"not within 24 m; distance error over the scenarios whose limit distance is "
              f"inside 2-24 m; unsafe: more than {LIMIT_TOLERANCE_M:g} m too short):")

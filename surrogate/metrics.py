@@ -28,3 +28,26 @@ def error_summary(y_true: np.ndarray, y_pred: np.ndarray) -> dict:
         "worst_p95": float(p95.max()),
         "overall_median": float(np.median(err)),
     }
+
+
+def conformal_factor(abs_log_err: np.ndarray, spread: np.ndarray, level: float) -> np.ndarray:
+    """Split-conformal scale of the ensemble spread, per output column: the
+    ceil((n + 1) level)-th smallest of |ln(pred / true)| / spread over n calibration
+    scenarios (n, k) -> (k,). On new scenarios exchangeable with them, value x
+    exp(+-factor x spread) then holds the truth with probability >= ``level``; ``inf`` where
+    n is too small for that level (n + 1 < 1 / (1 - level))."""
+    if not 0.0 < level < 1.0:
+        raise ValueError(f"level = {level!r} must be in (0, 1)")
+    ratio = np.asarray(abs_log_err, dtype=float) / np.maximum(np.asarray(spread, dtype=float),
+                                                               1e-12)
+    n = ratio.shape[0]
+    k = int(np.ceil((n + 1) * level))
+    if k > n:
+        return np.full(ratio.shape[1], np.inf)
+    return np.sort(ratio, axis=0)[k - 1]
+
+
+def interval_coverage(abs_log_err: np.ndarray, half_width: np.ndarray) -> np.ndarray:
+    """Fraction of scenarios, per output column, whose |ln(pred / true)| is within the
+    interval's ln half-width (n, k) -> (k,)."""
+    return np.mean(np.asarray(abs_log_err) <= np.asarray(half_width), axis=0)

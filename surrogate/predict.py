@@ -8,6 +8,14 @@ largest spread over all 184 outputs is below the threshold stored in the checkpo
 (``spread_threshold``, set from the validation split at training time). Outside it the
 caller should fall back to the full solver (``highfi.run``).
 
+The spread of five members is not itself a calibrated error bar (on the ducarne2017 test
+split, +-2 spreads held the full solver's value in 73 % of cases). Checkpoints carry a
+split-conformal factor per output (``meta["interval"]``, from the validation split):
+value x exp(+-factor x spread) is the calibrated interval (95 % by default), given as
+``Prediction.half_width_ln`` and in ``Result.uncertainty`` as ``ppv_rel_95`` /
+``kbf_max_rel_95`` (its ln half-width for the "max" component per distance; the suffix is
+the level in per cent).
+
 The hot path avoids pandas and builds one batch for one forward pass (torch.inference_mode).
 """
 
@@ -33,12 +41,15 @@ N_C = len(domain.OUT_COMPONENTS)
 @dataclass(frozen=True)
 class Prediction:
     """Batched prediction as arrays. ``value_m_s`` (n, 184) geometric ensemble mean (m/s),
-    ``spread`` (n, 184) std of ln over the members (-), ``in_box`` / ``in_domain`` (n,)."""
+    ``spread`` (n, 184) std of ln over the members (-), ``in_box`` / ``in_domain`` (n,),
+    ``half_width_ln`` (n, 184) ln half-width of the calibrated interval (None for a
+    checkpoint without calibration)."""
 
     value_m_s: np.ndarray
     spread: np.ndarray
     in_box: np.ndarray
     in_domain: np.ndarray
+    half_width_ln: np.ndarray | None = None
 
 
 @contextlib.contextmanager
@@ -53,6 +64,11 @@ def _torch_threads(n: int | None):
         yield
     finally:
         torch.set_num_threads(old)
+
+
+def interval_suffix(level: float | None) -> str:
+    """"95" for a 95 % interval: the suffix of its ``Result.uncertainty`` keys."""
+    return "" if level is None else f"{100 * level:g}".replace(".", "_")
 
 
 class SurrogateModel:
@@ -74,6 +90,10 @@ class SurrogateModel:
         self.vehicle: str = meta.get("vehicle", domain.DEFAULT_VEHICLE)
         self.bounds = domain.bounds_from_json(meta["bounds"])
         self.spread_threshold = float(meta.get("spread_threshold", np.inf))
+        interval = meta.get("interval") or {}
+        self.interval_level: float | None = interval.get("level")
+        self.interval_factor: np.ndarray | None = (
+            np.asarray(interval["factor"], dtype=np.float32) if "factor" in interval else None)
 
     def __repr__(self) -> str:
         return (f"SurrogateModel(soil={self.soil!r}, members={self.ensemble.config.n_members},"
@@ -108,7 +128,8 @@ class SurrogateModel:
         ok = in_box & (spread.max(axis=1) <= self.spread_threshold)
         if vehicle_ok is not None:
             ok &= vehicle_ok
-        return Prediction(value, spread, in_box, ok)
+        half = None if self.interval_factor is None else spread * self.interval_factor
+        return Prediction(value, spread, in_box, ok, half)
 
     # -- scenarios ---------------------------------------------------------------------
     def _check_soil(self, scenarios) -> None:
@@ -120,8 +141,9 @@ class SurrogateModel:
 
     def predict(self, scenarios) -> list[Result]:
         """One Result per scenario (source "surrogate", ``in_domain``,
-        ``uncertainty = {"ppv_rel": spread of ln PPV "max" per distance}``), from one
-        forward pass over the whole list."""
+        ``uncertainty = {"ppv_rel": spread of ln PPV "max" per distance}``, plus
+        ``"ppv_rel_95"`` and ``"kbf_max_rel_95"``, the ln half-widths of the calibrated
+        interval, for a calibrated checkpoint), from one forward pass over the whole list."""
         if isinstance(scenarios, Scenario):
             raise InputError("predict takes a list of Scenario (wrap a single one: [scenario])")
         scenarios = list(scenarios)
@@ -135,6 +157,9 @@ class SurrogateModel:
         n = len(scenarios)
         val = pred.value_m_s.reshape(n, 2, N_C, N_D)
         ppv_rel = pred.spread.reshape(n, 2, N_C, N_D)[:, 0, N_C - 1]
+        half = (None if pred.half_width_ln is None
+                else pred.half_width_ln.reshape(n, 2, N_C, N_D)[:, :, N_C - 1])
+        pct = interval_suffix(self.interval_level)
         dist = domain.DISTANCES
         comps = domain.OUT_COMPONENTS
         out = []
@@ -146,7 +171,9 @@ class SurrogateModel:
                 {c: v[1, j] for j, c in enumerate(comps)},
                 source="surrogate",
                 in_domain=bool(pred.in_domain[i]),
-                uncertainty={"ppv_rel": ppv_rel[i]},
+                uncertainty={"ppv_rel": ppv_rel[i]} if half is None else
+                {"ppv_rel": ppv_rel[i], f"ppv_rel_{pct}": half[i, 0],
+                 f"kbf_max_rel_{pct}": half[i, 1]},
             ))
         return out
 

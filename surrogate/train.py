@@ -25,12 +25,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from highfi.errors import InputError
+from highfi.errors import InputError, check_range
 from surrogate import domain
 from surrogate.config import TrainConfig
 from surrogate.dataset import arrays, dataset_hash, load_dataset
-from surrogate.metrics import error_summary
-from surrogate.model import Ensemble, save_checkpoint, versions
+from surrogate.metrics import conformal_factor, error_summary, interval_coverage
+from surrogate.model import META_FILE, Ensemble, save_checkpoint, versions
 from surrogate.predict import SurrogateModel
 
 
@@ -197,6 +197,8 @@ def train(df, config: TrainConfig | None = None, *, progress=None
     val_spread = model.predict_arrays(shape_idx[va], cont[va]).spread.max(axis=1)
     threshold = float(config.spread_factor * np.quantile(val_spread, config.spread_quantile))
     meta["spread_threshold"] = threshold
+    meta["interval"] = interval_calibration(SurrogateModel(ens, meta), shape_idx[va], cont[va],
+                                            y[va], config.interval_level)
     model = SurrogateModel(ens, meta)
     if len(te):
         pred = model.predict_arrays(shape_idx[te], cont[te])
@@ -204,10 +206,78 @@ def train(df, config: TrainConfig | None = None, *, progress=None
         meta["metrics"] = {"test": {k: summary[k] for k in ("n_scenarios", "worst_median",
                                                              "worst_p95", "overall_median")}
                            | {"per_output": {"median": summary["median"],
-                                             "p95": summary["p95"]}}}
+                                             "p95": summary["p95"]}}
+                           | {"interval": coverage_summary(pred, y[te])}}
     else:
         meta["metrics"] = {"test": None}
     return SurrogateModel(ens, meta), meta
+
+
+def interval_calibration(model: SurrogateModel, shape_idx, cont, y, level: float) -> dict:
+    """The calibrated interval of a model (``meta["interval"]``): per output, the
+    split-conformal factor (:func:`surrogate.metrics.conformal_factor`) on the ensemble
+    spread of the given scenarios, which must be ones the network never trained on (the
+    validation split). value x exp(+-factor x spread) then holds the full solver's value
+    with probability ``level`` for a scenario drawn like them."""
+    pred = model.predict_arrays(shape_idx, cont)
+    err = np.abs(np.log(pred.value_m_s / y))
+    factor = conformal_factor(err, pred.spread, level)
+    return {"level": float(level), "calibrated_on": "validation", "n_scenarios": int(len(y)),
+            "factor": [float(f) for f in factor]}
+
+
+def coverage_summary(pred, y) -> dict:
+    """How often the calibrated interval of ``pred`` holds the true values ``y`` (m/s):
+    overall and the lowest over the output columns."""
+    if pred.half_width_ln is None:
+        return {"overall": None, "worst": None}
+    cov = interval_coverage(np.abs(np.log(pred.value_m_s / y)), pred.half_width_ln)
+    return {"overall": float(cov.mean()), "worst": float(cov.min())}
+
+
+def calibrate_dir(model_dir: str | Path, data: str | Path, level: float = 0.95, *,
+                  echo=print) -> dict:
+    """``surrogate calibrate``: (re)compute the calibrated interval of a checkpoint from the
+    validation split of its training set (weights unchanged), its coverage on the test
+    split, and rewrite ``meta.json`` in place (atomically). Returns the new meta."""
+    import json
+    import os
+    import tempfile
+
+    from surrogate.predict import load_model
+
+    check_range("level", level, 0.0, 1.0, "(-)", lo_open=True, hi_open=True)
+    model = load_model(model_dir)
+    df = load_dataset(data)
+    meta = copy.deepcopy(model.meta)
+    if meta["dataset"]["hash"] != dataset_hash(df):
+        raise InputError(f"data = {str(data)!r} is not the training set of {str(model_dir)!r} "
+                         "(dataset hash differs); calibrate on the set the model was trained on")
+    split = meta["split"]
+    lab = split_of(df["scenario_index"].to_numpy(), split["seed"], split["val_fraction"],
+                   split["test_fraction"])
+    va, te = np.flatnonzero(lab == 1), np.flatnonzero(lab == 2)
+    shape_idx, cont, y = arrays(df)
+    meta["interval"] = interval_calibration(model, shape_idx[va], cont[va], y[va], level)
+    calibrated = SurrogateModel(model.ensemble, meta, model.path)
+    if len(te) and meta.get("metrics", {}).get("test"):
+        meta["metrics"]["test"]["interval"] = coverage_summary(
+            calibrated.predict_arrays(shape_idx[te], cont[te]), y[te])
+    path = Path(model.path) / META_FILE
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.tmp-")
+    with os.fdopen(fd, "w") as fh:
+        fh.write(json.dumps(meta, indent=2, sort_keys=True) + "\n")
+    os.replace(tmp, path)
+    if echo is not None:
+        f = np.asarray(meta["interval"]["factor"])
+        cov = meta.get("metrics", {}).get("test", {}).get("interval", {})
+        echo(f"{path}: {100 * level:g} % interval = value x exp(+-factor x ensemble spread), "
+             f"factor {f.min():.2f}-{f.max():.2f} (median {np.median(f):.2f}) from "
+             f"{len(va)} validation scenarios"
+             + (f"; test-split coverage {100 * cov['overall']:.1f} % overall, "
+                f"{100 * cov['worst']:.1f} % in the worst column" if cov.get("overall")
+                is not None else ""))
+    return meta
 
 
 def train_dir(data: str | Path, out: str | Path, config: TrainConfig | None = None, *,

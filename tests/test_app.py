@@ -101,6 +101,28 @@ def test_default_estimate_from_surrogate(data):
     assert "server time for this page" in texts(at.caption)
 
 
+def test_band_is_the_calibrated_interval_else_two_spreads(data):
+    from planner import core
+    from surrogate import domain, load_model
+    from surrogate.predict import SurrogateModel
+
+    model = load_model(data / "models" / "ducarne2017")
+    scenario = core.build_scenario(dict(core.DEFAULT_INPUTS))
+    est = core.surrogate_estimate(model, scenario)
+    pred = model.predict_arrays(*domain.scenario_inputs([scenario]))
+    n_c, n_d = len(domain.OUT_COMPONENTS), len(domain.DISTANCES)
+    ppv_max = slice((n_c - 1) * n_d, n_c * n_d)
+    assert est.band["ppv_rel"] == pytest.approx(pred.half_width_ln[0, ppv_max].tolist())
+    assert est.spread["ppv_rel"] == pytest.approx(pred.spread[0, ppv_max].tolist())
+    assert est.band_note.startswith("calibrated 95 % interval")
+    bare = SurrogateModel(model.ensemble, {k: v for k, v in model.meta.items()
+                                           if k != "interval"})
+    est2 = core.surrogate_estimate(bare, scenario)
+    assert est2.band["ppv_rel"] == pytest.approx([2 * x for x in est.spread["ppv_rel"]])
+    assert "not calibrated" in est2.band_note
+    assert "calibrated 95 % interval" in texts(run_app().caption)
+
+
 @pytest.mark.parametrize("key, value, source", [
     ("shape", "half-sine", "surrogate"),
     ("height_mm", 80.0, "surrogate"),

@@ -79,12 +79,12 @@ def test_result_frame_and_charts_are_plain_data():
     band = {"ppv_rel": [0.01, 0.02], "kbf_max_rel": [0.02, 0.03]}
     df = core.result_frame(doc, band, "A")
     assert list(df["distance_m"]) == [2.0, 3.0]
-    assert {"label", "shape", "ppv_max_mm_s", "kbf_max_z_mm_s", "ppv_rel_spread",
+    assert {"label", "shape", "ppv_max_mm_s", "kbf_max_z_mm_s", "ppv_max_band_ln",
             "source"} <= set(df.columns)
     spec = charts.indicator_chart(doc, "ppv", band, [("limit", 5.0)])
     json.dumps(spec)  # serialisable as is
     lo_hi = spec["layer"][0]["data"]["values"][1]
-    assert lo_hi["lo"] == pytest.approx(0.5 * np.exp(-0.04))
+    assert lo_hi["lo"] == pytest.approx(0.5 * np.exp(-0.02))
     cmp = charts.comparison_chart([{"label": "A", "doc": doc}, {"label": "B", "doc": doc}],
                                   "kbf_max")
     assert {r["scenario"] for r in cmp["layer"][0]["data"]["values"]} == {"A", "B"}

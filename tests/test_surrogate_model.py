@@ -14,6 +14,8 @@ import pytest
 import torch
 
 from highfi.errors import InputError
+from highfi.road import Hump
+from highfi.scenario import Scenario
 from surrogate import domain, load_model
 from surrogate.dataset import arrays, generate, load_dataset
 from surrogate.evaluate import _scaled, fit_baselines
@@ -303,3 +305,62 @@ def test_limit_distance_table_against_a_power_law():
     # a limit above every value: met everywhere for both, no scenario inside
     (top,) = limit_distance_table(y, {"high": 1.1 * y}, limits=(("top", "ppv", 1.0),))
     assert top["status_agree"] == 1.0 and top["n_inside"] == 0
+
+
+# ------------------------------------------------------------------- calibrated interval
+
+def test_conformal_factor_is_the_order_statistic_and_covers():
+    from surrogate.metrics import conformal_factor, interval_coverage
+
+    # n = 19 ratios 1..19 (shuffled): the 95 % factor is the ceil(20 x 0.95) = 19th smallest
+    ratios = np.random.default_rng(0).permutation(np.arange(1.0, 20.0))[:, None]
+    assert conformal_factor(ratios, np.ones_like(ratios), 0.95)[0] == 19.0
+    assert conformal_factor(2 * ratios, 2 * np.ones_like(ratios), 0.5)[0] == 10.0
+    assert np.isinf(conformal_factor(ratios[:18], np.ones((18, 1)), 0.95)[0])  # too few
+    with pytest.raises(ValueError, match="level = 1.0"):
+        conformal_factor(ratios, ratios, 1.0)
+    # exchangeable errors |N(0, (c sigma)^2)| with a spread sigma that is c times too small:
+    # calibrated on one half, the interval holds 95 % of the other half (binomial 3 sigma)
+    rng = np.random.default_rng(1)
+    n, k, c = 4000, 6, 2.7
+    sigma = rng.uniform(0.01, 0.2, (2 * n, k))
+    err = np.abs(rng.normal(0.0, c * sigma))
+    factor = conformal_factor(err[:n], sigma[:n], 0.95)
+    assert factor == pytest.approx(c * 1.96, rel=0.06)   # the normal quantile, times c
+    cov = interval_coverage(err[n:], factor * sigma[n:])
+    assert np.all(np.abs(cov - 0.95) < 3 * np.sqrt(0.95 * 0.05 / n)), cov
+
+
+def test_training_calibrates_the_interval_on_validation_and_calibrate_redoes_it(
+        trained, toy_set, tmp_path):
+    from surrogate.train import calibrate_dir
+
+    df, model, meta = trained
+    iv = meta["interval"]
+    assert iv["level"] == 0.95 and iv["calibrated_on"] == "validation"
+    assert iv["n_scenarios"] == meta["split"]["n_val"] and len(iv["factor"]) == domain.N_OUTPUTS
+    assert all(0 < f < np.inf for f in iv["factor"])
+    parts = split_frame(df, SMALL)
+    s, c, y = arrays(df)
+    te = parts["test"]
+    pred = model.predict_arrays(s[te], c[te])
+    np.testing.assert_allclose(pred.half_width_ln, pred.spread * np.float32(iv["factor"]),
+                               rtol=1e-6)
+    inside = np.abs(np.log(pred.value_m_s / y[te])) <= pred.half_width_ln
+    assert meta["metrics"]["test"]["interval"]["overall"] == pytest.approx(inside.mean())
+    # held-out coverage near the level (about 150 validation and 150 test scenarios)
+    assert 0.85 < inside.mean() < 1.0, inside.mean()
+    res = model.predict([Scenario(Hump("watts", 0.1, 3.6), 40 / 3.6)])[0]
+    assert {"ppv_rel", "ppv_rel_95", "kbf_max_rel_95"} == set(res.uncertainty)
+    # a checkpoint without the interval gets the same one back from `surrogate calibrate`
+    want = meta["interval"]
+    ck = save_checkpoint(model.ensemble, tmp_path / "m",
+                         {k: v for k, v in meta.items() if k != "interval"})
+    assert load_model(ck).predict_arrays(s[te], c[te]).half_width_ln is None
+    new = calibrate_dir(ck, toy_set, echo=None)
+    assert new["interval"] == want
+    assert json.loads((ck / META_FILE).read_text())["interval"] == want
+    other = tmp_path / "other"
+    generate(other, n=30, seed=5, runner=ToyRunner(), progress=False, jobs=1)
+    with pytest.raises(InputError, match="dataset hash differs"):
+        calibrate_dir(ck, other, echo=None)
