@@ -154,19 +154,11 @@ def _fmt_mm_s(x: float | None) -> str:
     return "n/a" if x is None else f"{x:.3g} mm/s"
 
 
-def _metric_where(chk: core.LimitCheck) -> str:
-    if chk.status == "everywhere":
-        return f"<= {chk.range_m[0]:g} m"
-    if chk.status == "nowhere":
-        return f"> {chk.range_m[1]:g} m"
-    return f"{chk.distance_m:.1f} m"
-
-
 def show_estimate(est: core.Estimate, inp: dict, label_note: str) -> list[dict]:
     doc = est.doc
     d = inp["distance_m"]
     rows = core.assessment(doc, inp["building_type"], inp["frequency_hz"], inp["area"],
-                           inp["period"])
+                           inp["period"], band=est.band)
     ppv = core.value_at(doc["distances_m"], doc["ppv_mm_s"]["max"], d)
     kbf = core.value_at(doc["distances_m"], doc["kbf_max_mm_s"]["max"], d)
     cols = st.columns(3)
@@ -177,7 +169,7 @@ def show_estimate(est: core.Estimate, inp: dict, label_note: str) -> list[dict]:
     cols = st.columns(3)
     for col, r in zip(cols, rows, strict=True):
         col.metric(f"{r['limit']} ({r['value_mm_s']:g} mm/s) met beyond",
-                   _metric_where(r["check"]), help=f"{r['for']}: {r['where']}; {r['meaning']}")
+                   core.where_short(r["check"]), help=f"{r['for']}: {r['where']}; {r['meaning']}")
     if ppv is None:
         lo, hi = doc["distances_m"][0], doc["distances_m"][-1]
         st.caption(f"This result covers {lo:g}-{hi:g} m only; the distance of interest "

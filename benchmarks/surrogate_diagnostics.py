@@ -15,7 +15,10 @@ Prints, for the registered model and its training set:
 4. with --smoothness: is there numerical noise in the training targets? 21-point sweeps of
    speed (40-41 km/h) and length (3.00-3.05 m) through the full solver, and how far each
    of the 184 outputs departs from a cubic in the swept input (ln units): a noise floor
-   would show there, and would bound what any surrogate can reach.
+   would show there, and would bound what any surrogate can reach;
+5. (always) the app's fallback: with the app's default threshold on the ensemble spread
+   (planner.core.DEFAULT_MAX_UNCERTAINTY), twice and half of it, and none, the share of
+   test scenarios sent to the full solver and the error of the "max" curves on the rest.
 """
 
 from __future__ import annotations
@@ -132,6 +135,30 @@ def main() -> None:
             print(f"   {name}: departure from a cubic median {100 * np.median(res):.4f} %, "
                   f"max {100 * res.max():.3f} %; change over the sweep median "
                   f"{100 * np.median(change):.2f} %")
+    print("5. the app's fallback on the ensemble spread (\"max\" curves, test split)")
+    from planner.core import DEFAULT_MAX_UNCERTAINTY
+
+    pred = model.predict_arrays(shape_idx[te], cont[te])
+    n_c, n_d = len(domain.OUT_COMPONENTS), len(domain.DISTANCES)
+    mx = np.concatenate([np.arange((n_c - 1) * n_d, n_c * n_d) + k * n_c * n_d
+                         for k in range(len(domain.INDICATORS))])
+    worst_spread = pred.spread[:, mx].max(axis=1)
+    err_max = np.abs(pred.value_m_s[:, mx] / y[te][:, mx] - 1)
+    out["fallback"] = []
+    for thr in (0.5 * DEFAULT_MAX_UNCERTAINTY, DEFAULT_MAX_UNCERTAINTY,
+                2 * DEFAULT_MAX_UNCERTAINTY, np.inf):
+        back = worst_spread > thr
+        kept = err_max[~back]
+        row = {"threshold": thr, "fall_back": float(back.mean()),
+               "kept_median": float(np.median(kept)), "kept_p95": float(np.quantile(kept, 0.95)),
+               "sent_median": float(np.median(err_max[back])) if back.any() else None}
+        out["fallback"].append(row)
+        print(f"   spread > {100 * thr:g} %: {100 * row['fall_back']:5.1f} % to the full solver;"
+              f" the rest: median {100 * row['kept_median']:.2f} %, p95 "
+              f"{100 * row['kept_p95']:.1f} %"
+              + (f"; those sent would have had {100 * row['sent_median']:.2f} %"
+                 if back.any() else ""))
+
     if args.out:
         with open(args.out, "w") as fh:
             json.dump(out, fh, indent=2)

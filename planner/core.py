@@ -47,7 +47,9 @@ __all__ = [
     "DEFAULT_MAX_UNCERTAINTY", "SoilInfo", "Estimate", "LimitCheck", "list_soils",
     "shape_defaults", "build_scenario", "scenario_key", "scenario_label", "short_labels",
     "source_label",
-    "surrogate_estimate", "full_solver_estimate", "limit_distance", "value_at",
+    "surrogate_estimate", "full_solver_estimate", "limit_distance", "band_limit_range",
+    "where_short",
+    "value_at",
     "assessment", "result_frame", "comparison_frame", "spectrum", "history_frequency_hz",
     "file_stamp", "retrain_command", "missing_green_message",
 ]
@@ -302,10 +304,31 @@ def value_at(distances_m, values, distance_m: float) -> float | None:
     return float(np.exp(np.interp(math.log(distance_m), np.log(d), np.log(v))))
 
 
+def where_short(chk: LimitCheck) -> str:
+    """"3.4 m", "<= 2 m" (met everywhere) or "> 24 m" (not met within the range)."""
+    if chk.status == "everywhere":
+        return f"<= {chk.range_m[0]:g} m"
+    if chk.status == "nowhere":
+        return f"> {chk.range_m[1]:g} m"
+    return f"{chk.distance_m:.1f} m"
+
+
+def band_limit_range(distances_m, values, half_width_ln, limit: float
+                     ) -> tuple[LimitCheck, LimitCheck]:
+    """Where ``limit`` is met for the lower and for the upper edge of a band
+    (values x exp(-+half_width_ln)): the range of limit distances the band allows."""
+    v = np.asarray(values, dtype=float)
+    h = np.asarray(half_width_ln, dtype=float)
+    return (limit_distance(distances_m, v * np.exp(-h), limit),
+            limit_distance(distances_m, v * np.exp(h), limit))
+
+
 def assessment(doc: dict, building_type: str, frequency_hz: float, area: str,
-               period: str) -> list[dict]:
+               period: str, band: dict | None = None) -> list[dict]:
     """The DIN 4150-3 guideline PPV (against PPV "max") and DIN 4150-2 A_u, A_o (against
-    KB_F,max "max"), each with the distance beyond which it is met."""
+    KB_F,max "max"), each with the distance beyond which it is met; with a ``band``
+    (:class:`Estimate`), also the range of that distance over the band (``"range"``: the
+    :class:`LimitCheck` of its lower and upper edge, and in the ``"where"`` text)."""
     d = doc["distances_m"]
     g = float(din4150_3_guideline_ppv_mm_s(building_type, frequency_hz))
     lim2 = din4150_2_limits(area, period)
@@ -320,8 +343,15 @@ def assessment(doc: dict, building_type: str, frequency_hz: float, area: str,
     ):
         key, ind_name = INDICATORS[ind]
         chk = limit_distance(d, doc[key]["max"], value)
-        rows.append({"limit": name, "for": what, "indicator": ind_name, "value_mm_s": value,
-                     "check": chk, "where": chk.text(), "meaning": meaning})
+        row = {"limit": name, "for": what, "indicator": ind_name, "value_mm_s": value,
+               "check": chk, "where": chk.text(), "meaning": meaning}
+        half = (band or {}).get(f"{ind}_rel")
+        if half is not None:
+            lo, hi = band_limit_range(d, doc[key]["max"], half, value)
+            row["range"] = (lo, hi)
+            if (lo.status, lo.distance_m) != (hi.status, hi.distance_m):
+                row["where"] += f" (over the band: {where_short(lo)} to {where_short(hi)})"
+        rows.append(row)
     return rows
 
 

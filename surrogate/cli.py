@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -123,7 +124,7 @@ def cmd_train(args) -> int:
 def cmd_predict(args) -> int:
     from highfi.cli_loads import hump_from_args
     from highfi.scenario import Scenario
-    from surrogate.predict import load_model
+    from surrogate.predict import interval_suffix, load_model
 
     speed_kmh = check_range("--speed-kmh", args.speed_kmh, 1.8, 144.0, "km/h")
     tyre = check_range("--tyre-factor", args.tyre_factor, 0.1, 20.0, "(-)")
@@ -140,10 +141,22 @@ def cmd_predict(args) -> int:
         print(json.dumps(doc))
         return 0
     print(f"surrogate of soil {model.soil}: {json.dumps(doc['scenario'])}")
-    print(f"{'d [m]':>6} {'PPV max [mm/s]':>15} {'KB_F,max [mm/s]':>16} {'+-rel':>7}")
-    for i, d in enumerate(doc["distances_m"]):
-        print(f"{d:6.0f} {doc['ppv_mm_s']['max'][i]:15.4g} {doc['kbf_max_mm_s']['max'][i]:16.4g}"
-              f" {doc['uncertainty']['ppv_rel'][i]:7.3f}")
+    unc = doc["uncertainty"]
+    pct = interval_suffix(model.interval_level)
+    ppv_iv, kbf_iv = unc.get(f"ppv_rel_{pct}"), unc.get(f"kbf_max_rel_{pct}")
+    head = f"{'d [m]':>6} {'PPV max [mm/s]':>15} {'KB_F,max [mm/s]':>16}"
+    if ppv_iv is None:   # a checkpoint without a calibrated interval: the raw spread
+        print(head + f" {'spread':>7}")
+        for i, d in enumerate(doc["distances_m"]):
+            print(f"{d:6.0f} {doc['ppv_mm_s']['max'][i]:15.4g} "
+                  f"{doc['kbf_max_mm_s']['max'][i]:16.4g} {unc['ppv_rel'][i]:7.3f}")
+    else:
+        print(head + f" {'PPV ' + pct + ' % interval':>20} {'KB_F,max ' + pct + ' % interval':>24}")
+        for i, d in enumerate(doc["distances_m"]):
+            p, k = doc["ppv_mm_s"]["max"][i], doc["kbf_max_mm_s"]["max"][i]
+            a, b = math.exp(ppv_iv[i]), math.exp(kbf_iv[i])
+            print(f"{d:6.0f} {p:15.4g} {k:16.4g} {f'{p / a:.4g}-{p * a:.4g}':>20} "
+                  f"{f'{k / b:.4g}-{k * b:.4g}':>24}")
     print(f"in_domain: {str(doc['in_domain']).lower()}")
     return 0
 

@@ -7,9 +7,12 @@ Gaussian process with an anisotropic RBF kernel on a subsample, both on the ense
 scaled features and ln outputs) and writes:
 
     errors.csv            model, indicator, component, distance_m, median_rel_err, p95_rel_err
-    errors.json           the same plus a summary per model (worst median and p95)
+    errors.json           the same plus a summary per model (worst median and p95, the
+                          interval's coverage) and the limit-distance table
+    limits.csv            model, limit, verdict agreement, limit-distance error (m)
     parity.png            predicted against full-solver PPV and KB_F,max ("max" component)
     error_vs_distance.png median and 95th-percentile relative error versus distance
+    limit_distance.png    model against full-solver limit distance, per limit
 
 Relative error = |predicted / full solver - 1| in linear units. The DESIGN.md target is
 median <= 1.5 % and 95th percentile <= 5 % for every indicator, component and distance.
@@ -157,7 +160,8 @@ def limit_distances(y: np.ndarray, indicator: str, limit_m_s: float) -> np.ndarr
 
 
 def limit_distance_table(y_true: np.ndarray, preds: dict[str, np.ndarray],
-                         limits=PLANNING_LIMITS, tol_m: float = LIMIT_TOLERANCE_M) -> list[dict]:
+                         limits=PLANNING_LIMITS, tol_m: float = LIMIT_TOLERANCE_M,
+                         half_widths: dict[str, np.ndarray] | None = None) -> list[dict]:
     """One row per (model, limit). ``status_agree``: the fraction of all scenarios in which
     model and full solver give the same verdict (met at every distance, met beyond some
     distance, not met within 24 m). Over the ``n_inside`` scenarios in which the solver's
@@ -165,7 +169,11 @@ def limit_distance_table(y_true: np.ndarray, preds: dict[str, np.ndarray],
     24 m): the median and 95th percentile of the |error| of the model's limit distance (m;
     "not met within 24 m" taken as 24 m), the fraction ``agree`` in which it is at most
     ``tol_m``, and the fraction ``unsafe`` in which the model puts the limit distance more
-    than ``tol_m`` closer to the road than the solver does."""
+    than ``tol_m`` closer to the road than the solver does. For a model with a band
+    (``half_widths[model]``: ln half-widths like ``pred``), ``band_coverage``: the fraction
+    of those scenarios whose solver limit distance lies between the limit distances of the
+    band's lower and upper edge, and ``band_width_median_m`` (upper edge's distance taken as
+    24 m at most)."""
     d0, d1 = float(domain.DISTANCES[0]), float(domain.DISTANCES[-1])
 
     def verdict(d):
@@ -180,7 +188,7 @@ def limit_distance_table(y_true: np.ndarray, preds: dict[str, np.ndarray],
             pred_d = limit_distances(p, indicator, limit)
             t, q = true_d[inside], np.minimum(pred_d[inside], d1)
             err = np.abs(q - t)
-            rows.append({
+            row = {
                 "model": model_name, "limit": name, "indicator": indicator,
                 "component": "max", "limit_mm_s": 1e3 * limit, "n_scenarios": len(y_true),
                 "status_agree": float(np.mean(verdict(true_d) == verdict(pred_d))),
@@ -188,7 +196,15 @@ def limit_distance_table(y_true: np.ndarray, preds: dict[str, np.ndarray],
                 "median_error_m": float(np.median(err)) if n else float("nan"),
                 "p95_error_m": float(np.quantile(err, 0.95)) if n else float("nan"),
                 "agree": float(np.mean(err <= tol_m)) if n else float("nan"),
-                "unsafe": float(np.mean(q < t - tol_m)) if n else float("nan")})
+                "unsafe": float(np.mean(q < t - tol_m)) if n else float("nan"),
+                "band_coverage": None, "band_width_median_m": None}
+            hw = (half_widths or {}).get(model_name)
+            if hw is not None and n:
+                lo = limit_distances(p * np.exp(-hw), indicator, limit)[inside]
+                hi = limit_distances(p * np.exp(hw), indicator, limit)[inside]
+                row["band_coverage"] = float(np.mean((lo <= t) & (t <= hi)))
+                row["band_width_median_m"] = float(np.median(np.minimum(hi, d1) - lo))
+            rows.append(row)
     return rows
 
 
@@ -229,7 +245,9 @@ def evaluate(model_dir, data_dir, out_dir, *, baselines=("knn", "gp"),
                          "meets_target": bool(worst_med <= TARGET_MEDIAN
                                               and worst_p95 <= TARGET_P95)}
     summary["mlp"]["interval"] = interval_summary(mlp, y[te], model.interval_level)
-    limits = limit_distance_table(y[te], preds)
+    limits = limit_distance_table(
+        y[te], preds, half_widths=None if mlp.half_width_ln is None
+        else {"mlp": mlp.half_width_ln})
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     for fname, table in (("errors.csv", rows), ("limits.csv", limits)):
@@ -270,7 +288,10 @@ def evaluate(model_dir, data_dir, out_dir, *, baselines=("knn", "gp"),
                  f"{100 * r['status_agree']:5.1f} %; {r['n_inside']:4d} inside: |error| median "
                  f"{r['median_error_m']:5.2f} m, p95 {r['p95_error_m']:5.2f} m, within "
                  f"{LIMIT_TOLERANCE_M:g} m {100 * r['agree']:5.1f} %, unsafe "
-                 f"{100 * r['unsafe']:4.1f} %")
+                 f"{100 * r['unsafe']:4.1f} %"
+                 + ("" if r["band_coverage"] is None else
+                    f"; between the band's limit distances {100 * r['band_coverage']:5.1f} % "
+                    f"(median width {r['band_width_median_m']:.2f} m)"))
         echo(f"wrote {out / 'errors.csv'}, errors.json, limits.csv"
              + (", parity.png, error_vs_distance.png, limit_distance.png" if plots else ""))
     return doc

@@ -93,7 +93,9 @@ class SurrogateModel:
         interval = meta.get("interval") or {}
         self.interval_level: float | None = interval.get("level")
         self.interval_factor: np.ndarray | None = (
-            np.asarray(interval["factor"], dtype=np.float32) if "factor" in interval else None)
+            np.asarray(interval["factor"], dtype=np.float32) if interval.get("factor") else None)
+        if self.interval_factor is None:
+            self.interval_level = None
 
     def __repr__(self) -> str:
         return (f"SurrogateModel(soil={self.soil!r}, members={self.ensemble.config.n_members},"

@@ -222,8 +222,13 @@ def interval_calibration(model: SurrogateModel, shape_idx, cont, y, level: float
     pred = model.predict_arrays(shape_idx, cont)
     err = np.abs(np.log(pred.value_m_s / y))
     factor = conformal_factor(err, pred.spread, level)
-    return {"level": float(level), "calibrated_on": "validation", "n_scenarios": int(len(y)),
-            "factor": [float(f) for f in factor]}
+    doc = {"level": float(level), "calibrated_on": "validation", "n_scenarios": int(len(y)),
+           "factor": [float(f) for f in factor]}
+    if not np.all(np.isfinite(factor)):
+        doc["factor"] = None   # no interval rather than an infinite one
+        doc["note"] = (f"{len(y)} validation scenarios are too few for a {100 * level:g} % "
+                       f"interval (at least {math.ceil(level / (1 - level))} are needed)")
+    return doc
 
 
 def coverage_summary(pred, y) -> dict:
@@ -268,7 +273,9 @@ def calibrate_dir(model_dir: str | Path, data: str | Path, level: float = 0.95, 
     with os.fdopen(fd, "w") as fh:
         fh.write(json.dumps(meta, indent=2, sort_keys=True) + "\n")
     os.replace(tmp, path)
-    if echo is not None:
+    if echo is not None and meta["interval"]["factor"] is None:
+        echo(f"{path}: {meta['interval']['note']}; no calibrated interval stored")
+    elif echo is not None:
         f = np.asarray(meta["interval"]["factor"])
         cov = meta.get("metrics", {}).get("test", {}).get("interval", {})
         echo(f"{path}: {100 * level:g} % interval = value x exp(+-factor x ensemble spread), "

@@ -28,6 +28,26 @@ def test_limit_distance_cases():
     assert core.limit_distance(d, v, 2.0).distance_m == pytest.approx(8.0)  # equal: met
 
 
+def test_assessment_with_a_band_gives_the_range_of_the_limit_distance():
+    """KB_F,max = 1 mm/s x (2 m / r): A_u = 0.1 mm/s (residential, night) is met beyond
+    20 m; over a band x exp(+-ln 1.1) the limit distance runs from 18 to 22 m."""
+    d = [2.0, 4.0, 8.0, 16.0, 24.0]
+    doc = {"distances_m": d,
+           "ppv_mm_s": {"max": [0.5 * 2 / r for r in d]},
+           "kbf_max_mm_s": {"max": [2 / r for r in d]}}
+    band = {"ppv_rel": [math.log(1.1)] * 5, "kbf_max_rel": [math.log(1.1)] * 5}
+    rows = {r["limit"]: r for r in core.assessment(doc, "residential", 10.0, "residential",
+                                                    "night", band=band)}
+    a_u = rows["DIN 4150-2 A_u"]
+    assert a_u["check"].distance_m == pytest.approx(20.0)
+    lo, hi = a_u["range"]
+    assert (lo.distance_m, hi.distance_m) == pytest.approx((20 / 1.1, 22.0))
+    assert a_u["where"] == "met beyond 20.0 m (over the band: 18.2 m to 22.0 m)"
+    # PPV below the DIN 4150-3 value everywhere, band or not: no range in the text
+    assert rows["DIN 4150-3 guideline PPV"]["where"] == "met at every distance (2-24 m)"
+    assert "range" not in core.assessment(doc, "residential", 10.0, "residential", "night")[0]
+
+
 def test_value_at_interpolates_log_log_and_refuses_outside():
     d, v = [2.0, 4.0], [8.0, 4.0]
     assert core.value_at(d, v, math.sqrt(8)) == pytest.approx(16 / math.sqrt(8))

@@ -302,6 +302,16 @@ def test_limit_distance_table_against_a_power_law():
     assert low["unsafe"] == pytest.approx(np.mean(0.2 * d > 1.0))
     # the verdict "met beyond" is the same wherever both limit distances are inside 2-24 m
     assert low["status_agree"] == pytest.approx(np.mean(0.8 * d > 2.0))
+    # with a band x exp(+-h): the limit distance moves to d exp(-+h) x the prediction's
+    wide, narrow = np.full_like(y, np.log(1.2)), np.full_like(y, np.log(1.05))
+    high_b, low_b = limit_distance_table(y, {"high": 1.1 * y, "low": 0.8 * y},
+                                         limits=(("test limit", "kbf_max", limit),),
+                                         half_widths={"high": wide, "low": narrow})
+    assert high_b["band_coverage"] == 1.0       # 1.1 / 1.2 < 1 < 1.1 x 1.2
+    assert low_b["band_coverage"] == 0.0        # 0.8 x 1.05 < 1
+    width = np.minimum(1.1 * 1.2 * d, 24.0) - np.maximum(1.1 / 1.2 * d, 2.0)
+    assert high_b["band_width_median_m"] == pytest.approx(np.median(width), rel=1e-9)
+    assert high["band_coverage"] is None        # no band given
     # a limit above every value: met everywhere for both, no scenario inside
     (top,) = limit_distance_table(y, {"high": 1.1 * y}, limits=(("top", "ppv", 1.0),))
     assert top["status_agree"] == 1.0 and top["n_inside"] == 0
@@ -317,6 +327,18 @@ def test_conformal_factor_is_the_order_statistic_and_covers():
     assert conformal_factor(ratios, np.ones_like(ratios), 0.95)[0] == 19.0
     assert conformal_factor(2 * ratios, 2 * np.ones_like(ratios), 0.5)[0] == 10.0
     assert np.isinf(conformal_factor(ratios[:18], np.ones((18, 1)), 0.95)[0])  # too few
+    # ... and then a checkpoint stores no interval rather than an infinite one
+    from surrogate.train import interval_calibration
+
+    class Stub:
+        def predict_arrays(self, shape_idx, cont):
+            return type("P", (), {"value_m_s": np.full((len(cont), 2), 1.1),
+                                  "spread": np.full((len(cont), 2), 0.1)})()
+
+    few = interval_calibration(Stub(), None, np.zeros((18, 4)), np.ones((18, 2)), 0.95)
+    assert few["factor"] is None and "at least 19" in few["note"]
+    enough = interval_calibration(Stub(), None, np.zeros((19, 4)), np.ones((19, 2)), 0.95)
+    assert enough["factor"] == pytest.approx([10 * np.log(1.1)] * 2)
     with pytest.raises(ValueError, match="level = 1.0"):
         conformal_factor(ratios, ratios, 1.0)
     # exchangeable errors |N(0, (c sigma)^2)| with a spread sigma that is c times too small:

@@ -140,8 +140,13 @@ def test_cli_predict_json(model, model_dir, capsys, monkeypatch):
     monkeypatch.setenv("HUMPVIB_DATA_DIR", str(model_dir.parents[1]))
     assert main(["predict", *FLAGS, "--soil", "ducarne2017", "--json"]) == 0
     assert json.loads(capsys.readouterr().out) == doc
-    assert main(["predict", *FLAGS]) == 0  # the table
-    assert "in_domain: true" in capsys.readouterr().out
+    assert main(["predict", *FLAGS]) == 0  # the table, with the calibrated interval
+    out = capsys.readouterr().out
+    assert "in_domain: true" in out and "PPV 95 % interval" in out
+    first = out.splitlines()[2].split()   # d, PPV, KB_F,max, PPV lo-hi, KB_F,max lo-hi
+    lo, hi = (float(x) for x in first[3].split("-"))
+    ppv, half = doc["ppv_mm_s"]["max"][0], doc["uncertainty"]["ppv_rel_95"][0]
+    assert (lo, hi) == pytest.approx((ppv * np.exp(-half), ppv * np.exp(half)), rel=1e-3)
     # a file inside a checkpoint directory names the checkpoint
     assert main(["predict", *FLAGS, "--model", str(model_dir / "meta.json"), "--json"]) == 0
     assert json.loads(capsys.readouterr().out) == doc
