@@ -54,8 +54,9 @@ def run_green(args: argparse.Namespace) -> int:
         spec = replace(spec, precision=args.precision)
     out = Path(args.out) if args.out else green_path(soil.id)
     limit = check_range("--max-memory-gb", args.max_memory_gb, 0.1, 1e4, "GB") * 2**30
-    est = estimate_memory(soil, spec.quarter_mesh)
-    print(f"soil {soil.id}: h = {spec.mesh.h_m:.4g} m, quarter model {est}", file=sys.stderr)
+    est = estimate_memory(soil, spec.quarter_mesh, spec.factor_precision)
+    print(f"soil {soil.id}: h = {spec.mesh.h_m:.4g} m, quarter model {est} "
+          f"({spec.factor_precision} precision)", file=sys.stderr)
     print(f"{spec.n_steps} Newmark steps of {spec.dt_s:g} s; receivers "
           f"{spec.distances_m[0]:g}-{spec.distances_m[-1]:g} m; path |x| <= "
           f"{spec.path_half_length_m:g} m", file=sys.stderr)

@@ -111,6 +111,14 @@ class GreenSpec:
     def n_steps(self) -> int:
         return int(round(self.duration_s / self.dt_s))
 
+    @property
+    def factor_precision(self) -> str:
+        """The precision the factorisation will have on this machine ("auto" resolved:
+        :func:`highfi.ground.resolve_solver`), for the memory estimate."""
+        from highfi.ground import resolve_solver
+
+        return resolve_solver(self.solver, self.precision)[1]
+
 
 #: Production spec of the seed's soil: h = 0.5 m (f_max 30 Hz at 7 points per shortest shear
 #: wavelength), path |x| <= 12 m, dt = 2 ms, impulse response recorded for 1.5 s; the x
@@ -300,7 +308,8 @@ def compute_green_function(soil: Soil, spec: GreenSpec = PRODUCTION_GREEN, *,
     from highfi.ground import impulse_response, model_from_mesh, newmark_system
 
     qspec = spec.quarter_mesh
-    require_memory(soil, qspec, max_memory_bytes, "Green's function model")
+    require_memory(soil, qspec, max_memory_bytes, "Green's function model",
+                   precision=spec.factor_precision)
     t0 = time.perf_counter()
     mesh = build_mesh(soil, qspec)
     model = model_from_mesh(mesh, mass=spec.mass)

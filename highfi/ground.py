@@ -64,6 +64,7 @@ __all__ = [
     "impulse_responses",
     "factorize",
     "available_solvers",
+    "resolve_solver",
     "NewmarkSystem",
     "newmark_system",
     "NodalLoads",
@@ -600,6 +601,22 @@ def available_solvers() -> tuple[str, ...]:
     return tuple(out)
 
 
+def resolve_solver(solver: str = "auto", precision: str = "double") -> tuple[str, str]:
+    """(solver, precision) that :func:`factorize` will use: "auto" solver is the first of
+    :func:`available_solvers`; "auto" precision is single with PARDISO, else double.
+    Raises InputError for single precision without PARDISO."""
+    check_choice("solver", solver, SOLVER_CHOICES)
+    if solver == "auto":
+        solver = available_solvers()[0]
+    check_choice("precision", precision, ("double", "single", "auto"))
+    if precision == "auto":
+        precision = "single" if solver == "pardiso" else "double"
+    if solver != "pardiso" and precision != "double":
+        raise InputError(f"precision = 'single' needs solver = 'pardiso' (got {solver!r}, "
+                         "which solves in double precision only)")
+    return solver, precision
+
+
 def factorize(A: sp.spmatrix, solver: str = "auto", **options):
     """Factorise a sparse matrix once; return an object with ``solve(b)``.
 
@@ -610,16 +627,7 @@ def factorize(A: sp.spmatrix, solver: str = "auto", **options):
     crashed with mtype 2, most likely by passing the full matrix), ``permc_spec``
     (SuperLU), ``precision`` ("double"; "single": PARDISO only; "auto": single with
     PARDISO, else double). The factor's ``precision`` attribute says which was used."""
-    check_choice("solver", solver, SOLVER_CHOICES)
-    if solver == "auto":
-        solver = available_solvers()[0]
-    precision = check_choice("precision", options.pop("precision", "double"),
-                             ("double", "single", "auto"))
-    if precision == "auto":
-        precision = "single" if solver == "pardiso" else "double"
-    if solver != "pardiso" and precision != "double":
-        raise InputError(f"precision = 'single' needs solver = 'pardiso' (got {solver!r}, "
-                         "which solves in double precision only)")
+    solver, precision = resolve_solver(solver, options.pop("precision", "double"))
     if solver == "pardiso":
         return _PardisoFactor(A, precision=precision, **options)
     if solver == "umfpack":

@@ -47,7 +47,7 @@ from functools import cached_property
 
 import numpy as np
 
-from highfi.errors import InputError, check_range
+from highfi.errors import InputError, check_choice, check_range
 from highfi.soil import Soil
 
 __all__ = [
@@ -533,10 +533,17 @@ class MemoryEstimate:
 FILL_C = 20.0
 #: Bytes per factor entry (value + PARDISO's supernodal overhead: 4.63 GB for 512M).
 FACTOR_BYTES_PER_NNZ = 9.0
+#: The same for a single-precision factor (PARDISO iparm[27] = 1: 4-byte values). Measured
+#: on the ducarne2017 Green's-function quarter model (235,857 DOF, 292 M factor entries):
+#: peak RSS 3.56 GB in double and 2.48 GB in single precision, 8.8 and 5.1 bytes per entry
+#: over the matrices (docs/ground.md sections 6 and 7).
+FACTOR_BYTES_PER_NNZ_SINGLE = 5.0
 
 
-def estimate_memory(soil: Soil, spec: MeshSpec) -> MemoryEstimate:
-    """Sizes of the model for ``spec`` without building it (cheap)."""
+def estimate_memory(soil: Soil, spec: MeshSpec, precision: str = "double") -> MemoryEstimate:
+    """Sizes of the model for ``spec`` without building it (cheap), for a factor in
+    ``precision`` ("double" or "single")."""
+    check_choice("precision", precision, ("double", "single"))
     x, y, z = grid_coordinates(soil, spec)
     n = np.array([len(x), len(y), len(z)], dtype=np.int64)
     n_nodes = int(n.prod())
@@ -548,15 +555,16 @@ def estimate_memory(soil: Soil, spec: MeshSpec) -> MemoryEstimate:
     # K, M, C kept during the run, K_eff and its upper triangle while factorising
     matrices = 4 * csr + csr // 2
     assembly = n_el * 576 * (4 + 4 + 8) * 2
-    factor = int(FILL_C * n_dofs ** (4.0 / 3.0) * FACTOR_BYTES_PER_NNZ)
+    per_entry = FACTOR_BYTES_PER_NNZ if precision == "double" else FACTOR_BYTES_PER_NNZ_SINGLE
+    factor = int(FILL_C * n_dofs ** (4.0 / 3.0) * per_entry)
     return MemoryEstimate(n_nodes, n_el, n_dofs, nnz, assembly, matrices, factor)
 
 
 def require_memory(soil: Soil, spec: MeshSpec, max_memory_bytes: float | None,
-                   what: str = "ground model") -> MemoryEstimate:
+                   what: str = "ground model", precision: str = "double") -> MemoryEstimate:
     """:func:`estimate_memory`, refusing (InputError, before any meshing) a model whose
     estimated peak exceeds ``max_memory_bytes`` (None: no limit)."""
-    est = estimate_memory(soil, spec)
+    est = estimate_memory(soil, spec, precision)
     if max_memory_bytes is not None and est.total_bytes > max_memory_bytes:
         raise InputError(
             f"{what} of {est.n_dofs} DOF needs an estimated {est.total_bytes / 2**30:.1f} GiB;"

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -16,6 +18,8 @@ from highfi.mesh import (
     horizontal_spacing,
 )
 from highfi.soil import DUCARNE2017, HOMOGENEOUS_LAMB
+
+REPO = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
@@ -157,3 +161,25 @@ def test_deep_grading_option():
     assert dz.max() == pytest.approx(4 * 0.5)
     with pytest.raises(InputError, match="deep_grading_from_m"):
         MeshSpec(depth_m=10.0, deep_grading_from_m=12.0)
+
+
+def test_memory_estimate_against_measured_peaks():
+    """The estimate of the Green's-function quarter models against peak RSS measured on
+    this machine (docs/ground.md sections 6-7, README): ducarne2017, 235,857 DOF, 3.56 GB
+    with a double and 2.48 GB with a single-precision PARDISO factor; example-site,
+    487,890 DOF, 5.6 GB (single, the whole `surrogate retrain`). Within 10 %, and a single-
+    precision factor estimated at 5/9 of a double one."""
+    from highfi.green import production_green
+    from highfi.soil import load_soil
+
+    site = load_soil(REPO / "data" / "soils" / "example_site.toml")
+    for soil, precision, measured_gb in ((DUCARNE2017, "double", 3.56),
+                                         (DUCARNE2017, "single", 2.48),
+                                         (site, "single", 5.6)):
+        est = estimate_memory(soil, production_green(soil).quarter_mesh, precision)
+        assert est.total_bytes / 1e9 == pytest.approx(measured_gb, rel=0.10), (soil.id, precision)
+    q = production_green(DUCARNE2017).quarter_mesh
+    d, s = estimate_memory(DUCARNE2017, q), estimate_memory(DUCARNE2017, q, "single")
+    assert d.n_dofs == 235857 and s.factor_bytes == pytest.approx(5 / 9 * d.factor_bytes, rel=1e-6)
+    with pytest.raises(InputError, match="precision = 'half'"):
+        estimate_memory(DUCARNE2017, q, "half")
