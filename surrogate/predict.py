@@ -9,7 +9,7 @@ largest spread over all 184 outputs is below the threshold stored in the checkpo
 caller should fall back to the full solver (``highfi.run``).
 
 The spread of five members is not itself a calibrated error bar (on the ducarne2017 test
-split, +-2 spreads held the full solver's value in 73 % of cases). Checkpoints carry a
+split, +-2 spreads held the full solver's value in 73-77 % of cases). Checkpoints carry a
 split-conformal factor per output (``meta["interval"]``, from the validation split):
 value x exp(+-factor x spread) is the calibrated interval (95 % by default), given as
 ``Prediction.half_width_ln`` and in ``Result.uncertainty`` as ``ppv_rel_95`` /
