@@ -139,9 +139,7 @@ def main() -> None:
     from planner.core import DEFAULT_MAX_UNCERTAINTY
 
     pred = model.predict_arrays(shape_idx[te], cont[te])
-    n_c, n_d = len(domain.OUT_COMPONENTS), len(domain.DISTANCES)
-    mx = np.concatenate([np.arange((n_c - 1) * n_d, n_c * n_d) + k * n_c * n_d
-                         for k in range(len(domain.INDICATORS))])
+    mx = np.r_[tuple(domain.output_block(ind, "max") for ind in domain.INDICATORS)]
     worst_spread = pred.spread[:, mx].max(axis=1)
     err_max = np.abs(pred.value_m_s[:, mx] / y[te][:, mx] - 1)
     out["fallback"] = []

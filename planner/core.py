@@ -263,11 +263,11 @@ def surrogate_estimate(model, scenario: Scenario,
                 "checkpoint has no calibrated interval; surrogate calibrate adds one)")
     else:
         half = pred.half_width_ln.reshape(shape)[:, j]
-        cov = ((model.meta.get("metrics") or {}).get("test") or {}).get("interval") or {}
+        cov = ((model.meta.get("metrics") or {}).get("test") or {}).get("interval")
         note = (f"calibrated {100 * model.interval_level:g} % interval (split conformal, on "
                 "the validation split)"
-                + (f"; it held the full solver's value in {100 * cov['overall']:.1f} % of the "
-                   "test cases" if cov.get("overall") is not None else ""))
+                + (f"; it held the full solver's value in {100 * cov['coverage']:.1f} % of "
+                   "the test cases" if cov else ""))
     band = {"ppv_rel": [float(x) for x in half[0]], "kbf_max_rel": [float(x) for x in half[1]]}
     reasons: list[str] = []
     if not res.in_domain:

@@ -203,13 +203,16 @@ def _atomic_write_bytes(path: Path, write: Callable[[Path], None]) -> None:
         write(Path(tmp))
         with open(tmp, "rb+") as fh:
             os.fsync(fh.fileno())
+        os.chmod(tmp, 0o644)  # mkstemp makes it private; a data file is for everyone
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
 
 
-def _write_json(path: Path, doc: dict) -> None:
+def write_json(path: Path, doc: dict) -> None:
+    """``doc`` as indented, key-sorted JSON, written atomically (temporary file, fsync,
+    ``os.replace``)."""
     text = json.dumps(doc, indent=2, sort_keys=True) + "\n"
     _atomic_write_bytes(path, lambda p: p.write_text(text, encoding="utf-8"))
 
@@ -419,7 +422,7 @@ def generate(
     else:
         manifest["created_utc"] = datetime.now(UTC).isoformat(timespec="seconds")
     manifest["complete"] = False
-    _write_json(mpath, manifest)
+    write_json(mpath, manifest)
     for tmp in out.glob(".shard-*.tmp"):  # leftovers of an interrupted write
         tmp.unlink(missing_ok=True)
 
@@ -447,7 +450,7 @@ def generate(
             bar.close()
     manifest["complete"] = not failed
     manifest["n_failed_last_run"] = len(failed)
-    _write_json(mpath, manifest)
+    write_json(mpath, manifest)
     if failed:
         first = "; ".join(f"scenario {i}: {e}" for i, e in failed[:3])
         warnings.warn(f"{len(failed)} scenario(s) failed and are left out of {str(out)!r} "

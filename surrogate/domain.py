@@ -61,6 +61,14 @@ def output_columns() -> list[str]:
 OUTPUT_COLUMNS = tuple(output_columns())
 
 
+def output_block(indicator: str, component: str) -> slice:
+    """The 23 output columns (one per distance) of ``indicator`` and ``component``."""
+    n_d = len(DISTANCES)
+    j = (INDICATORS.index(indicator) * len(OUT_COMPONENTS)
+         + OUT_COMPONENTS.index(component)) * n_d
+    return slice(j, j + n_d)
+
+
 def check_bounds(bounds: dict[str, tuple[float, float]]) -> dict[str, tuple[float, float]]:
     """Validate a bounds mapping (SI) against the physical limits of ``highfi`` and the
     validity constraints of the shapes; return it with float values."""

@@ -40,9 +40,9 @@ from highfi.errors import InputError
 from highfi.indicators import din4150_2_limits, din4150_3_guideline_ppv_mm_s, limit_distance
 from surrogate import domain
 from surrogate.dataset import arrays, dataset_hash, load_dataset
-from surrogate.metrics import interval_coverage, relative_error
+from surrogate.metrics import interval_summary, relative_error
 from surrogate.predict import load_model
-from surrogate.train import split_of
+from surrogate.train import split_labels
 
 TARGET_MEDIAN = 0.015
 TARGET_P95 = 0.05
@@ -133,27 +133,13 @@ def error_table(y_true: np.ndarray, y_pred: np.ndarray, model_name: str) -> list
     return rows
 
 
-def interval_summary(pred, y_true: np.ndarray, level: float | None) -> dict:
-    """How the calibrated interval of a prediction (``pred.half_width_ln``, from the
-    validation split) does on the test split: ``coverage`` (fraction of test cells whose
-    full-solver value is inside it), ``worst_coverage`` (lowest over the 184 columns) and
-    ``median_factor`` (median of exp(half-width): the interval is value x/ that)."""
-    if pred.half_width_ln is None:
-        return {"level": None, "coverage": None, "worst_coverage": None, "median_factor": None}
-    cov = interval_coverage(np.abs(np.log(pred.value_m_s / y_true)), pred.half_width_ln)
-    return {"level": level, "coverage": float(cov.mean()), "worst_coverage": float(cov.min()),
-            "median_factor": float(np.exp(np.median(pred.half_width_ln)))}
-
-
 def limit_distances(y: np.ndarray, indicator: str, limit_m_s: float) -> np.ndarray:
     """Per scenario (rows of ``y``, the 184 outputs in m/s), the distance (m) beyond which
     the "max" component of ``indicator`` stays at or below ``limit_m_s``: the first
     distance (2 m) where it is met everywhere, ``inf`` where it is not met within the
     last one (24 m)."""
-    ind = domain.INDICATORS.index(indicator)
-    j0 = ind * N_C * N_D + (N_C - 1) * N_D
     out = np.empty(len(y))
-    for i, row in enumerate(np.asarray(y)[:, j0:j0 + N_D]):
+    for i, row in enumerate(np.asarray(y)[:, domain.output_block(indicator, "max")]):
         chk = limit_distance(domain.DISTANCES, row, limit_m_s)
         out[i] = np.inf if chk.status == "nowhere" else chk.distance_m
     return out
@@ -220,8 +206,7 @@ def evaluate(model_dir, data_dir, out_dir, *, baselines=("knn", "gp"),
               "trained on (hash mismatch); its split is applied by scenario index",
               file=sys.stderr)
     split = meta["split"]
-    lab = split_of(df["scenario_index"].to_numpy(), split["seed"], split["val_fraction"],
-                   split["test_fraction"])
+    lab = split_labels(df, split)
     tr, te = np.flatnonzero(lab == 0), np.flatnonzero(lab == 2)
     if len(te) == 0:
         raise InputError("evaluate: the test split of this dataset is empty "
@@ -244,7 +229,11 @@ def evaluate(model_dir, data_dir, out_dir, *, baselines=("knn", "gp"),
                          "overall_median": float(np.median(relative_error(y[te], p))),
                          "meets_target": bool(worst_med <= TARGET_MEDIAN
                                               and worst_p95 <= TARGET_P95)}
-    summary["mlp"]["interval"] = interval_summary(mlp, y[te], model.interval_level)
+    summary["mlp"]["interval"] = (
+        {"level": None, "coverage": None, "worst_coverage": None, "median_factor": None}
+        if mlp.half_width_ln is None else
+        {"level": model.interval_level} | interval_summary(y[te], mlp.value_m_s,
+                                                            mlp.half_width_ln))
     limits = limit_distance_table(
         y[te], preds, half_widths=None if mlp.half_width_ln is None
         else {"mlp": mlp.half_width_ln})
@@ -310,7 +299,7 @@ def _parity_plot(path: Path, y_true, preds) -> None:
     plt = _plt()
     fig, axes = plt.subplots(1, 2, figsize=(10, 4.8))
     for ax, ind in zip(axes, range(2), strict=True):
-        sl = slice(ind * N_C * N_D + (N_C - 1) * N_D, ind * N_C * N_D + N_C * N_D)
+        sl = domain.output_block(domain.INDICATORS[ind], "max")
         t = 1e3 * y_true[:, sl].ravel()
         for (name, p), mk in zip(preds.items(), ("o", "x", "+"), strict=False):
             ax.loglog(t, 1e3 * p[:, sl].ravel(), mk, ms=2.5, alpha=0.5, label=name)

@@ -28,8 +28,8 @@ import torch
 from highfi.errors import InputError, check_range
 from surrogate import domain
 from surrogate.config import TrainConfig
-from surrogate.dataset import arrays, dataset_hash, load_dataset
-from surrogate.metrics import conformal_factor, error_summary, interval_coverage
+from surrogate.dataset import arrays, dataset_hash, load_dataset, write_json
+from surrogate.metrics import conformal_factor, error_summary, interval_summary
 from surrogate.model import META_FILE, Ensemble, save_checkpoint, versions
 from surrogate.predict import SurrogateModel
 
@@ -48,10 +48,17 @@ def split_of(scenario_index: np.ndarray, seed: int, val_fraction: float,
     return np.where(u < test_fraction, 2, np.where(u < test_fraction + val_fraction, 1, 0))
 
 
+def split_labels(df, split: dict) -> np.ndarray:
+    """Split label per row of a training table (0 train, 1 validation, 2 test) for the
+    ``split`` a checkpoint stores in its metadata (``meta["split"]``)."""
+    return split_of(df["scenario_index"].to_numpy(), split["seed"], split["val_fraction"],
+                    split["test_fraction"])
+
+
 def split_frame(df, config: TrainConfig) -> dict[str, np.ndarray]:
     """Row positions of the train / val / test scenarios of a training table."""
-    lab = split_of(df["scenario_index"].to_numpy(), config.seed, config.val_fraction,
-                   config.test_fraction)
+    lab = split_labels(df, {"seed": config.seed, "val_fraction": config.val_fraction,
+                            "test_fraction": config.test_fraction})
     return {name: np.flatnonzero(lab == k) for k, name in enumerate(("train", "val", "test"))}
 
 
@@ -207,7 +214,8 @@ def train(df, config: TrainConfig | None = None, *, progress=None
                                                              "worst_p95", "overall_median")}
                            | {"per_output": {"median": summary["median"],
                                              "p95": summary["p95"]}}
-                           | {"interval": coverage_summary(pred, y[te])}}
+                           | {"interval": None if pred.half_width_ln is None else
+                              interval_summary(y[te], pred.value_m_s, pred.half_width_ln)}}
     else:
         meta["metrics"] = {"test": None}
     return SurrogateModel(ens, meta), meta
@@ -231,24 +239,11 @@ def interval_calibration(model: SurrogateModel, shape_idx, cont, y, level: float
     return doc
 
 
-def coverage_summary(pred, y) -> dict:
-    """How often the calibrated interval of ``pred`` holds the true values ``y`` (m/s):
-    overall and the lowest over the output columns."""
-    if pred.half_width_ln is None:
-        return {"overall": None, "worst": None}
-    cov = interval_coverage(np.abs(np.log(pred.value_m_s / y)), pred.half_width_ln)
-    return {"overall": float(cov.mean()), "worst": float(cov.min())}
-
-
 def calibrate_dir(model_dir: str | Path, data: str | Path, level: float = 0.95, *,
                   echo=print) -> dict:
     """``surrogate calibrate``: (re)compute the calibrated interval of a checkpoint from the
     validation split of its training set (weights unchanged), its coverage on the test
     split, and rewrite ``meta.json`` in place (atomically). Returns the new meta."""
-    import json
-    import os
-    import tempfile
-
     from surrogate.predict import load_model
 
     check_range("level", level, 0.0, 1.0, "(-)", lo_open=True, hi_open=True)
@@ -258,32 +253,26 @@ def calibrate_dir(model_dir: str | Path, data: str | Path, level: float = 0.95, 
     if meta["dataset"]["hash"] != dataset_hash(df):
         raise InputError(f"data = {str(data)!r} is not the training set of {str(model_dir)!r} "
                          "(dataset hash differs); calibrate on the set the model was trained on")
-    split = meta["split"]
-    lab = split_of(df["scenario_index"].to_numpy(), split["seed"], split["val_fraction"],
-                   split["test_fraction"])
+    lab = split_labels(df, meta["split"])
     va, te = np.flatnonzero(lab == 1), np.flatnonzero(lab == 2)
     shape_idx, cont, y = arrays(df)
     meta["interval"] = interval_calibration(model, shape_idx[va], cont[va], y[va], level)
-    calibrated = SurrogateModel(model.ensemble, meta, model.path)
     if len(te) and meta.get("metrics", {}).get("test"):
-        meta["metrics"]["test"]["interval"] = coverage_summary(
-            calibrated.predict_arrays(shape_idx[te], cont[te]), y[te])
+        pred = SurrogateModel(model.ensemble, meta).predict_arrays(shape_idx[te], cont[te])
+        meta["metrics"]["test"]["interval"] = None if pred.half_width_ln is None else \
+            interval_summary(y[te], pred.value_m_s, pred.half_width_ln)
     path = Path(model.path) / META_FILE
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.tmp-")
-    with os.fdopen(fd, "w") as fh:
-        fh.write(json.dumps(meta, indent=2, sort_keys=True) + "\n")
-    os.replace(tmp, path)
+    write_json(path, meta)
     if echo is not None and meta["interval"]["factor"] is None:
         echo(f"{path}: {meta['interval']['note']}; no calibrated interval stored")
     elif echo is not None:
         f = np.asarray(meta["interval"]["factor"])
-        cov = meta.get("metrics", {}).get("test", {}).get("interval", {})
+        cov = (meta.get("metrics", {}).get("test") or {}).get("interval")
         echo(f"{path}: {100 * level:g} % interval = value x exp(+-factor x ensemble spread), "
              f"factor {f.min():.2f}-{f.max():.2f} (median {np.median(f):.2f}) from "
              f"{len(va)} validation scenarios"
-             + (f"; test-split coverage {100 * cov['overall']:.1f} % overall, "
-                f"{100 * cov['worst']:.1f} % in the worst column" if cov.get("overall")
-                is not None else ""))
+             + (f"; test-split coverage {100 * cov['coverage']:.1f} % overall, "
+                f"{100 * cov['worst_coverage']:.1f} % in the worst column" if cov else ""))
     return meta
 
 

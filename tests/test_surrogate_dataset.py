@@ -104,6 +104,8 @@ def test_generate_writes_shards_and_manifest(tmp_path):
                    shard_size=5, green_hash=lambda: "abc123")
     files = sorted(p.name for p in out.iterdir())
     assert files == [MANIFEST] + [shard_name(k) for k in range(5)]
+    # readable by everyone, as data files are (the temporary files are private)
+    assert {p.stat().st_mode & 0o777 for p in out.iterdir()} == {0o644}
     m = json.loads((out / MANIFEST).read_text())
     assert m["soil"] == "ducarne2017" and m["green_hash"] == "abc123"
     assert m["code_version"] == highfi.__version__ and m["runner"] == "toy-smooth"

@@ -369,7 +369,7 @@ def test_training_calibrates_the_interval_on_validation_and_calibrate_redoes_it(
     np.testing.assert_allclose(pred.half_width_ln, pred.spread * np.float32(iv["factor"]),
                                rtol=1e-6)
     inside = np.abs(np.log(pred.value_m_s / y[te])) <= pred.half_width_ln
-    assert meta["metrics"]["test"]["interval"]["overall"] == pytest.approx(inside.mean())
+    assert meta["metrics"]["test"]["interval"]["coverage"] == pytest.approx(inside.mean())
     # held-out coverage near the level (about 150 validation and 150 test scenarios)
     assert 0.85 < inside.mean() < 1.0, inside.mean()
     res = model.predict([Scenario(Hump("watts", 0.1, 3.6), 40 / 3.6)])[0]
@@ -382,7 +382,15 @@ def test_training_calibrates_the_interval_on_validation_and_calibrate_redoes_it(
     new = calibrate_dir(ck, toy_set, echo=None)
     assert new["interval"] == want
     assert json.loads((ck / META_FILE).read_text())["interval"] == want
+    assert (ck / META_FILE).stat().st_mode & 0o777 == 0o644
     other = tmp_path / "other"
     generate(other, n=30, seed=5, runner=ToyRunner(), progress=False, jobs=1)
     with pytest.raises(InputError, match="dataset hash differs"):
         calibrate_dir(ck, other, echo=None)
+
+
+def test_output_block_names_its_columns():
+    for ind in domain.INDICATORS:
+        for comp in domain.OUT_COMPONENTS:
+            names = domain.OUTPUT_COLUMNS[domain.output_block(ind, comp)]
+            assert names == tuple(f"{ind}_{comp}_{int(d):02d}m" for d in domain.DISTANCES)
