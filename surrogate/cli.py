@@ -54,7 +54,7 @@ def _add_generation(p) -> None:
 
 
 def _add_training(p) -> None:
-    from surrogate.config import TrainConfig
+    from surrogate.config import LOSSES, TrainConfig
 
     d = TrainConfig()
     p.add_argument("--hidden", type=_hidden, default=d.hidden,
@@ -65,6 +65,9 @@ def _add_training(p) -> None:
                    help=f"maximum epochs ({d.max_epochs})")
     p.add_argument("--patience", type=int, default=d.patience,
                    help=f"early-stopping patience in epochs ({d.patience})")
+    p.add_argument("--loss", choices=LOSSES, default=d.loss,
+                   help=f"training loss on the ln indicators ({d.loss}: mean absolute error, "
+                   "aims at the median; mse: mean squared standardised error)")
     p.add_argument("--batch-size", type=int, default=d.batch_size,
                    help=f"minibatch size ({d.batch_size})")
     p.add_argument("--lr", type=float, default=d.lr, help=f"Adam learning rate ({d.lr:g})")
@@ -87,6 +90,7 @@ def _train_config(args):
     check_range("--threads", args.threads, 1, 256, "threads")
     return TrainConfig(hidden=args.hidden, n_members=args.members, max_epochs=args.epochs,
                        patience=args.patience, batch_size=args.batch_size, lr=args.lr,
+                       loss=args.loss,
                        seed=args.train_seed, threads=args.threads,
                        max_seconds=None if args.max_minutes is None else 60 * check_range(
                            "--max-minutes", args.max_minutes, 0, 1e6, "min", lo_open=True))
@@ -105,10 +109,16 @@ def cmd_dataset(args) -> int:
 
 
 def cmd_train(args) -> int:
-    from surrogate.train import train_dir
+    from surrogate.train import epoch_bar, train_dir
 
     config = _train_config(args)
-    out = train_dir(args.data, args.out, config, weights_format=args.weights_format)
+    bar = None if args.quiet else epoch_bar(config.max_epochs)
+    try:
+        out = train_dir(args.data, args.out, config, weights_format=args.weights_format,
+                        progress=bar)
+    finally:
+        if bar is not None:
+            bar.close()
     meta = json.loads((Path(out) / "meta.json").read_text())
     t = meta["metrics"]["test"]
     if t:
@@ -208,6 +218,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--weights-format", choices=("auto", "safetensors", "torch"),
                    default="auto", help="model.safetensors or weights.pt (auto: safetensors "
                    "when installed)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
     _add_training(p)
     p.set_defaults(func=cmd_train)
 

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from highfi.errors import check_range
+from highfi.errors import InputError, check_range
+
+LOSSES = ("l1", "mse")
 
 
 @dataclass(frozen=True)
@@ -14,6 +16,9 @@ class TrainConfig:
     hidden: tuple[int, ...] = (128, 128, 128)
     n_members: int = 5
     activation: str = "silu"
+    loss: str = "l1"                  # "l1": mean |ln(pred / true)| (its minimiser is the
+    #                                   median, the statistic of the accuracy target);
+    #                                   "mse": mean squared standardised ln
     lr: float = 3e-3                  # Adam, cosine-decayed to lr * lr_final_factor
     lr_final_factor: float = 1e-2
     weight_decay: float = 0.0
@@ -33,6 +38,9 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
+        if self.loss not in LOSSES:
+            raise InputError(f"loss = {self.loss!r} is not known; allowed values: "
+                             f"{', '.join(LOSSES)}")
         check_range("val_fraction", self.val_fraction, 0.0, 0.5, "(-)", lo_open=True)
         check_range("test_fraction", self.test_fraction, 0.0, 0.5, "(-)")
         check_range("batch_size", self.batch_size, 1, 1e6, "rows")

@@ -17,7 +17,9 @@ command skips the finished stages and resumes the interrupted one:
                  and the app find it
 
 The parameters of a run (soil file hash, n, seed, training configuration) are kept in
-``<work>/retrain.json``; resuming with different ones is refused (use ``--restart`` or
+``<work>/retrain.json``. Resuming with other training settings only (``--hidden``,
+``--loss``, ...) runs the stages train, evaluate and register again and keeps the Green's
+functions and the training set; any other difference is refused (use ``--restart`` or
 another ``--work`` directory).
 """
 
@@ -38,6 +40,7 @@ from surrogate.model import replace_dir
 from surrogate.paths import data_dir, green_dir, models_dir
 
 STAGES = ("soil", "green", "dataset", "train", "evaluate", "register")
+TRAINING_STAGES = ("train", "evaluate", "register")  # what the training settings decide
 
 
 @dataclass
@@ -158,10 +161,16 @@ def stage_dataset(ctx: RetrainContext) -> dict:
     return {"dataset_dir": str(ctx.dataset_dir), "n": len(load_dataset(ctx.dataset_dir))}
 
 
-def stage_train(ctx: RetrainContext) -> dict:
-    from surrogate.train import train_dir
+def _write_params(path: Path, params: dict) -> None:
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(params, indent=2, sort_keys=True) + "\n")
+    tmp.replace(path)
 
-    bar = _epoch_bar(ctx)
+
+def stage_train(ctx: RetrainContext) -> dict:
+    from surrogate.train import epoch_bar, train_dir
+
+    bar = epoch_bar(ctx.config.max_epochs) if ctx.progress else None
     try:
         train_dir(ctx.dataset_dir, ctx.model_dir, ctx.config, progress=bar)
     finally:
@@ -170,21 +179,6 @@ def stage_train(ctx: RetrainContext) -> dict:
     meta = json.loads((ctx.model_dir / "meta.json").read_text())
     return {"model_dir": str(ctx.model_dir), "test": {k: meta["metrics"]["test"][k]
                                                       for k in ("worst_median", "worst_p95")}}
-
-
-def _epoch_bar(ctx):
-    if not ctx.progress:
-        return None
-    from tqdm.auto import tqdm
-
-    bar = tqdm(total=ctx.config.max_epochs, unit="epoch", desc="training")
-
-    def update(epoch, val_loss):
-        bar.update(epoch - bar.n)
-        bar.set_postfix(val_loss=f"{val_loss:.2e}", refresh=False)
-
-    update.close = bar.close
-    return update
 
 
 def stage_evaluate(ctx: RetrainContext) -> dict:
@@ -257,12 +251,21 @@ def retrain(soil_file: str | Path, *, work: str | Path | None = None, n: int = 4
     if ppath.exists():
         old = json.loads(ppath.read_text())
         diff = sorted(k for k in params if old.get(k) != params[k])
-        if diff:
+        if diff and diff != ["train_config"]:
             raise InputError(f"retrain: {str(work)!r} holds a run with other parameters "
                              f"({', '.join(diff)} differ); use --restart or another --work "
                              "directory")
+        if diff:  # new hyperparameters: the Green's functions and the set stay valid
+            changed = sorted(k for k in set(old["train_config"]) | set(params["train_config"])
+                             if old["train_config"].get(k) != params["train_config"].get(k))
+            echo(f"training settings changed ({', '.join(changed)}): the stages "
+                 f"{', '.join(TRAINING_STAGES)} run again, the Green's functions and the "
+                 "training set are kept")
+            for stage in TRAINING_STAGES:
+                marker_path(work, stage).unlink(missing_ok=True)
+            _write_params(ppath, params)
     else:
-        ppath.write_text(json.dumps(params, indent=2, sort_keys=True) + "\n")
+        _write_params(ppath, params)
     ctx = RetrainContext(soil_file=soil_file, work=work, n=n, seed=seed, jobs=jobs,
                          backend=backend, scheduler=scheduler, config=config, runner=runner,
                          progress=progress, echo=echo, x_by_reciprocity=x_by_reciprocity)

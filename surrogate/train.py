@@ -8,8 +8,12 @@ number of threads.
 
 All members train at once (batched weights); each sees its own shuffle of the training
 rows, and keeps its own best-on-validation weights (per-member early stopping). The loss
-is the mean squared error of the standardised log indicators, so it weighs relative
-errors equally over 3 decades of amplitude.
+works on the log indicators, so it weighs relative errors equally over 3 decades of
+amplitude. The default, ``loss="l1"``, is the mean absolute ln error: its minimiser is the
+conditional median, the statistic of the accuracy target (docs/surrogate.md: 3.6 % against
+5.1 % for the mean squared error, one member, the same split). ``loss="mse"`` is the mean
+squared error of the standardised logs (the models up to format version 2 were trained so).
+Early stopping uses the same loss on the validation rows.
 """
 
 from __future__ import annotations
@@ -95,6 +99,17 @@ def fit(x_train: np.ndarray, y_train: np.ndarray, x_val: np.ndarray, y_val: np.n
         torch.use_deterministic_algorithms(old_det)
 
 
+def _loss_function(name: str, y_std: torch.Tensor) -> Callable:
+    """Per-member loss (members,) of standardised predictions and targets
+    (members, n, n_outputs): "l1" the mean |ln(pred / true)| (the standardised difference
+    times the output's standard deviation), "mse" the mean squared standardised difference."""
+    if name == "l1":
+        return lambda pred, target: ((pred - target) * y_std).abs().mean(dim=(1, 2))
+    if name == "mse":
+        return lambda pred, target: ((pred - target) ** 2).mean(dim=(1, 2))
+    raise InputError(f"loss = {name!r} is not known; allowed values: l1, mse")
+
+
 def _fit(x_train, y_train, x_val, y_val, config, bounds, progress):
     torch.manual_seed(config.seed)
     gen = torch.Generator().manual_seed(config.seed)
@@ -110,6 +125,7 @@ def _fit(x_train, y_train, x_val, y_val, config, bounds, progress):
     n = len(xt)
     bs = min(config.batch_size, n)
     steps = math.ceil(n / bs)
+    loss_of = _loss_function(config.loss, torch.as_tensor(y_std, dtype=torch.float32))
     opt = torch.optim.Adam(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(
         opt, T_max=config.max_epochs * steps, eta_min=config.lr * config.lr_final_factor)
@@ -127,7 +143,7 @@ def _fit(x_train, y_train, x_val, y_val, config, bounds, progress):
         for s in range(steps):
             idx = perm[:, s * bs:(s + 1) * bs]          # (m, b): each member its own rows
             pred = model(xt[idx])
-            loss = ((pred - yt[idx]) ** 2).mean(dim=(1, 2)).sum()
+            loss = loss_of(pred, yt[idx]).sum()
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
@@ -135,7 +151,7 @@ def _fit(x_train, y_train, x_val, y_val, config, bounds, progress):
             total += float(loss.detach()) / m
         model.eval()
         with torch.no_grad():
-            vl = ((model(xv) - yv) ** 2).mean(dim=(1, 2)).numpy()
+            vl = loss_of(model(xv), yv).numpy()
         better = vl < best
         if better.any():
             with torch.no_grad():
@@ -274,6 +290,21 @@ def calibrate_dir(model_dir: str | Path, data: str | Path, level: float = 0.95, 
              + (f"; test-split coverage {100 * cov['coverage']:.1f} % overall, "
                 f"{100 * cov['worst_coverage']:.1f} % in the worst column" if cov else ""))
     return meta
+
+
+def epoch_bar(max_epochs: int) -> Callable[[int, float], None]:
+    """A tqdm bar over the epochs as the ``progress(epoch, val_loss)`` callback of
+    :func:`train` (call its ``close()`` when done)."""
+    from tqdm.auto import tqdm
+
+    bar = tqdm(total=max_epochs, unit="epoch", desc="training")
+
+    def update(epoch: int, val_loss: float) -> None:
+        bar.update(epoch - bar.n)
+        bar.set_postfix(val_loss=f"{val_loss:.2e}", refresh=False)
+
+    update.close = bar.close
+    return update
 
 
 def train_dir(data: str | Path, out: str | Path, config: TrainConfig | None = None, *,

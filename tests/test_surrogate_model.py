@@ -107,8 +107,8 @@ def test_trained_ensemble_accuracy_and_beats_knn(trained):
     worst_mlp = np.median(err_mlp, axis=0).max()
     worst_knn = np.median(err_knn, axis=0).max()
     # Stated accuracy on the smooth toy runner's test split (about 700 training scenarios,
-    # a small 64x64 ensemble of 3 trained for <= 250 epochs; measured: median 6 %, p95 21 %,
-    # kNN median 25 %, p95 130 %):
+    # a small 64x64 ensemble of 3 trained for <= 250 epochs; measured: median 4.3 %, p95
+    # 20 % (6.6 / 27 % with loss="mse"), kNN median 25 %, p95 130 %):
     assert med_mlp < 0.09, med_mlp
     assert worst_mlp < 0.10, worst_mlp
     assert np.quantile(err_mlp, 0.95) < 0.30
@@ -145,6 +145,46 @@ def test_test_split_never_reaches_training(toy_set):
     assert all(torch.equal(sa[k], sb[k]) for k in sa)  # weights, scalers, early stopping
     assert meta_a["spread_threshold"] == meta_b["spread_threshold"]
     assert meta_b["metrics"]["test"]["overall_median"] > 100  # ... but the test sees it
+
+
+def test_l1_loss_is_the_mean_absolute_ln_error_and_fits_the_median(toy_set):
+    from surrogate.train import _loss_function, fit
+
+    # the value, computed independently: standardised differences times the standard
+    # deviation of each output are ln(pred / true)
+    rng = np.random.default_rng(0)
+    pred, target = rng.normal(size=(2, 2, 7, 3))
+    std = np.array([0.5, 2.0, 3.0])
+    want = np.abs((pred - target) * std).mean(axis=(1, 2))
+    got = _loss_function("l1", torch.tensor(std, dtype=torch.float32))(
+        torch.tensor(pred, dtype=torch.float32), torch.tensor(target, dtype=torch.float32))
+    assert np.allclose(got.numpy(), want, rtol=1e-6)
+    with pytest.raises(InputError, match="loss = 'huber'.*allowed values: l1, mse"):
+        TrainConfig(loss="huber")
+
+    # the point of it: the L1 fit is the conditional median. A quarter of the training and
+    # validation rows are 2.7 times too large (ln + 1). On the clean test rows the
+    # squared-error model is pulled up by the mean, a quarter of the outlier (0.25); the
+    # L1 model only by the median's shift, to the 2/3 quantile of the clean rows' own
+    # scatter (about 0.4 times the fit's spread of about 0.05 here; measured 0.05 / 0.26).
+    df = load_dataset(toy_set)
+    s, c, y = arrays(df)
+    x, logy = domain.features(s, c), np.log(y)
+    parts = split_frame(df, TINY)
+    tr, va, te = parts["train"], parts["val"], parts["test"]
+    noisy = logy.copy()
+    bad = rng.random(len(logy)) < 0.25
+    noisy[bad] += 1.0
+    bias = {}
+    for loss in ("l1", "mse"):
+        cfg = TrainConfig(hidden=(32, 32), n_members=2, max_epochs=150, patience=150,
+                          batch_size=64, loss=loss)
+        ens, _ = fit(x[tr], noisy[tr], x[va], noisy[va], cfg)
+        with torch.no_grad():
+            pred = ens.log_outputs(torch.as_tensor(x[te], dtype=torch.float32)).mean(0).numpy()
+        bias[loss] = float(np.median(pred - logy[te]))
+    assert 0.18 < bias["mse"] < 0.32, bias
+    assert abs(bias["l1"]) < 0.25 * bias["mse"], bias
 
 
 # ------------------------------------------------------------------------ checkpoints

@@ -258,6 +258,16 @@ def test_retrain_stages_resume_and_register(tmp_path, monkeypatch):
     # a run with other parameters in the same work directory is refused
     with pytest.raises(InputError, match="other parameters.*n"):
         rt.retrain(SITE, **(kw | {"n": 61}))
+    # ... but other training settings redo the training stages only, on the same set
+    log = []
+    other = TrainConfig(**{**TINY.__dict__, "loss": "mse"})
+    rt.retrain(SITE, **(kw | {"config": other, "echo": log.append}))
+    assert any("training settings changed (loss)" in s for s in log), log
+    assert any("dataset: done before, skipped" in s for s in log)
+    assert not any("train: done before" in s for s in log)
+    assert calls == ["example-site"]
+    assert load_model("example-site").meta["train_config"]["loss"] == "mse"
+    assert json.loads((work / "retrain.json").read_text())["train_config"]["loss"] == "mse"
     # a bad soil file fails before anything is written
     bad = tmp_path / "bad.toml"
     bad.write_text('id = "x"\nname = "x"\n[[layer]]\nyoungs_modulus_pa = -1\n')
