@@ -1,0 +1,122 @@
+"""Which training loss, width and set size: single members on the same split.
+
+Run: python benchmarks/surrogate_loss.py [--data data/datasets/ducarne2017]
+         [--runs mse,l1,l1-wide,l1-deep,curve] [--epochs 300] [--out FILE.json]
+
+Trains one member of ``surrogate train``'s ensemble (4 x 128, SiLU; ``surrogate.train.fit``,
+the same split, early stopping on validation, the cosine schedule run to ``--epochs``)
+per run and prints the median relative error |pred / true - 1| over all 184 outputs on the
+train, validation and test splits, the worst per-column median and the worst per-column
+95th percentile on the test split:
+
+    mse      the mean squared error of the standardised ln indicators (the loss up to
+             format version 2)
+    l1       the mean absolute ln error (the default since): its minimiser is the median,
+             the statistic of the accuracy target
+    l1-wide  l1 with 4 x 256
+    l1-deep  l1 with 5 x 128
+    curve    l1 on 1/8, 1/4 and 1/2 of the training rows (validation and test unchanged),
+             with l1 on all of them: the data-scaling exponent
+
+One member is not the ensemble: the registered 5-member ensemble is better by about a
+tenth (docs/surrogate.md). About 2 min per run on one core for the 32,768 set (4 x 256:
+4 min).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import time
+
+import numpy as np
+import torch
+
+from surrogate import domain
+from surrogate.config import TrainConfig
+from surrogate.dataset import arrays, load_dataset
+from surrogate.metrics import relative_error
+from surrogate.train import fit, split_frame
+
+RUNS = {
+    "mse": {"loss": "mse"},
+    "l1": {"loss": "l1"},
+    "l1-wide": {"loss": "l1", "hidden": (256, 256, 256, 256)},
+    "l1-deep": {"loss": "l1", "hidden": (128, 128, 128, 128, 128)},
+}
+CURVE_FRACTIONS = (0.125, 0.25, 0.5)
+
+
+def scores(ens, x, y, parts) -> dict:
+    out = {}
+    with torch.no_grad():
+        for name, rows in parts.items():
+            pred = ens.log_outputs(torch.as_tensor(x[rows], dtype=torch.float32)).mean(0)
+            err = relative_error(y[rows], np.exp(pred.double().numpy()))
+            out[name] = float(np.median(err))
+            if name == "test":
+                out["test_worst_median"] = float(np.median(err, axis=0).max())
+                out["test_worst_p95"] = float(np.quantile(err, 0.95, axis=0).max())
+    return out
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--data", default="data/datasets/ducarne2017")
+    p.add_argument("--runs", default="mse,l1,l1-wide,l1-deep,curve",
+                   help=f"comma-separated, of {', '.join([*RUNS, 'curve'])}")
+    p.add_argument("--epochs", type=int, default=300)
+    p.add_argument("--out", default=None, help="write the figures as JSON here")
+    args = p.parse_args()
+    runs = args.runs.split(",")
+    unknown = set(runs) - {*RUNS, "curve"}
+    if unknown:
+        p.error(f"--runs: unknown {', '.join(sorted(unknown))}; allowed: "
+                f"{', '.join([*RUNS, 'curve'])}")
+
+    df = load_dataset(args.data)
+    shape_idx, cont, y = arrays(df)
+    x, logy = domain.features(shape_idx, cont), np.log(y)
+    base = TrainConfig(hidden=(128, 128, 128, 128), n_members=1, max_epochs=args.epochs,
+                       patience=args.epochs)
+    parts = split_frame(df, base)
+    jobs = [(name, RUNS[name], 1.0) for name in runs if name in RUNS]
+    if "curve" in runs:
+        jobs += [(f"l1 on {f:g} of the rows", RUNS["l1"], f) for f in CURVE_FRACTIONS]
+        if "l1" not in runs:
+            jobs.append(("l1", RUNS["l1"], 1.0))
+    print(f"{len(df)} scenarios: {len(parts['train'])} train, {len(parts['val'])} "
+          f"validation, {len(parts['test'])} test; one member, {args.epochs} epochs")
+    print(f"{'run':28s} {'train':>7s} {'val':>7s} {'test':>7s} {'worst med':>9s} "
+          f"{'worst p95':>9s} {'s':>6s}")
+    results = []
+    for name, change, frac in jobs:
+        cfg = dataclasses.replace(base, **change)
+        tr = parts["train"][:int(round(frac * len(parts["train"])))]
+        t0 = time.perf_counter()
+        ens, hist = fit(x[tr], logy[tr], x[parts["val"]], logy[parts["val"]], cfg)
+        row = {"run": name, "loss": cfg.loss, "hidden": list(cfg.hidden),
+               "n_train": int(len(tr)), "seconds": time.perf_counter() - t0,
+               "best_epoch": hist["best_epoch"][0],
+               **scores(ens, x, y, {"train": tr, "val": parts["val"], "test": parts["test"]})}
+        results.append(row)
+        print(f"{name:28s} {100 * row['train']:6.2f}% {100 * row['val']:6.2f}% "
+              f"{100 * row['test']:6.2f}% {100 * row['test_worst_median']:8.2f}% "
+              f"{100 * row['test_worst_p95']:8.1f}% {row['seconds']:6.0f}", flush=True)
+    curve = sorted((r["n_train"], r["test"]) for r in results
+                   if r["loss"] == "l1" and r["hidden"] == list(base.hidden))
+    doc = {"data": args.data, "epochs": args.epochs, "runs": results}
+    if len(curve) >= 2:
+        n, e = np.array(curve, dtype=float).T
+        slope = float(np.polyfit(np.log(n), np.log(e), 1)[0])
+        doc["l1_test_median_scaling_exponent"] = slope
+        print(f"l1: test median ~ N^{slope:.2f} over {int(n[0])}-{int(n[-1])} training rows")
+    if args.out:
+        with open(args.out, "w") as fh:
+            json.dump(doc, fh, indent=2)
+            fh.write("\n")
+
+
+if __name__ == "__main__":
+    main()
