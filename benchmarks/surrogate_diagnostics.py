@@ -64,7 +64,8 @@ def main() -> None:
     args = p.parse_args()
     model = load_model(args.model)
     df = load_dataset(args.data)
-    config = TrainConfig(**{k: v for k, v in model.meta["train_config"].items()
+    stored = {"loss": "mse"} | model.meta["train_config"]  # no "loss": trained before L1
+    config = TrainConfig(**{k: v for k, v in stored.items()
                             if k in TrainConfig.__dataclass_fields__})
     parts = split_frame(df, config)
     shape_idx, cont, y = arrays(df)

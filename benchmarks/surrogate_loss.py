@@ -9,8 +9,8 @@ per run and prints the median relative error |pred / true - 1| over all 184 outp
 train, validation and test splits, the worst per-column median and the worst per-column
 95th percentile on the test split:
 
-    mse      the mean squared error of the standardised ln indicators (the loss up to
-             format version 2)
+    mse      the mean squared error of the standardised ln indicators (the earlier
+             default)
     l1       the mean absolute ln error (the default since): its minimiser is the median,
              the statistic of the accuracy target
     l1-wide  l1 with 4 x 256

@@ -10,10 +10,11 @@ All members train at once (batched weights); each sees its own shuffle of the tr
 rows, and keeps its own best-on-validation weights (per-member early stopping). The loss
 works on the log indicators, so it weighs relative errors equally over 3 decades of
 amplitude. The default, ``loss="l1"``, is the mean absolute ln error: its minimiser is the
-conditional median, the statistic of the accuracy target (docs/surrogate.md: 3.6 % against
-5.1 % for the mean squared error, one member, the same split). ``loss="mse"`` is the mean
-squared error of the standardised logs (the models up to format version 2 were trained so).
-Early stopping uses the same loss on the validation rows.
+conditional median, the statistic of the accuracy target (``benchmarks/surrogate_loss.py``:
+3.67 % test median against 4.82 % for the squared error, one member, the same split).
+``loss="mse"`` is the mean squared error of the standardised logs, the earlier default
+(a checkpoint's meta.json ``train_config.loss`` says which; absent means mse). Early
+stopping uses the same loss on the validation rows.
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ import torch
 
 from highfi.errors import InputError, check_range
 from surrogate import domain
-from surrogate.config import TrainConfig
+from surrogate.config import LOSSES, TrainConfig
 from surrogate.dataset import arrays, dataset_hash, load_dataset, write_json
 from surrogate.metrics import conformal_factor, error_summary, interval_summary
 from surrogate.model import META_FILE, Ensemble, save_checkpoint, versions
@@ -107,7 +108,7 @@ def _loss_function(name: str, y_std: torch.Tensor) -> Callable:
         return lambda pred, target: ((pred - target) * y_std).abs().mean(dim=(1, 2))
     if name == "mse":
         return lambda pred, target: ((pred - target) ** 2).mean(dim=(1, 2))
-    raise InputError(f"loss = {name!r} is not known; allowed values: l1, mse")
+    raise InputError(f"loss = {name!r} is not known; allowed values: {', '.join(LOSSES)}")
 
 
 def _fit(x_train, y_train, x_val, y_val, config, bounds, progress):
