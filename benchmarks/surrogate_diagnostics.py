@@ -1,7 +1,8 @@
 """Why the surrogate misses its accuracy target: fit, regime and data-size diagnostics.
 
 Run: python benchmarks/surrogate_diagnostics.py [--model data/models/ducarne2017]
-         [--data data/datasets/ducarne2017] [--learning-curve] [--smoothness] [--out FILE.json]
+         [--data data/datasets/ducarne2017] [--learning-curve] [--smoothness] [--no-lift-off]
+         [--out FILE.json]
 
 Prints, for the registered model and its training set:
 1. the median relative error |pred/true - 1| (all 184 outputs) on the train, validation
@@ -54,12 +55,33 @@ def lowest_contact_ratio(shape: str, cont_row: np.ndarray, gf) -> float:
     return float(min(f[0].min() / static[0], f[1].min() / static[1]))
 
 
+def lift_off(model, shape_idx, cont, y, te, out: dict) -> None:
+    """Item 2: the test error split by wheel lift-off (vehicle model of each scenario)."""
+    print("2. test error by wheel lift-off (vehicle model of each test scenario)")
+    gf = get_green(model.meta["soil"])
+    ratio = np.array([lowest_contact_ratio(domain.SHAPES[shape_idx[i]], cont[i], gf)
+                      for i in te])
+    rel = np.abs(model.predict_arrays(shape_idx[te], cont[te]).value_m_s / y[te] - 1)
+    out["lift_off"] = {}
+    for label, mask in (("contact kept (linear chain)", ratio > 1e-9),
+                        ("a wheel lifts off", ratio <= 1e-9)):
+        e = float(np.median(rel[mask])) if mask.any() else float("nan")
+        q = float(np.quantile(rel[mask], 0.95)) if mask.any() else float("nan")
+        w = float(np.quantile(rel[mask], 0.95, axis=0).max()) if mask.any() else float("nan")
+        out["lift_off"][label] = {"n": int(mask.sum()), "median": e, "p95": q,
+                                  "worst_column_p95": w}
+        print(f"   {label:28s} {int(mask.sum()):4d} scenarios: median {100 * e:5.2f} %, "
+              f"p95 {100 * q:5.1f} %, worst column p95 {100 * w:5.1f} %")
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--model", default="data/models/ducarne2017")
     p.add_argument("--data", default="data/datasets/ducarne2017")
     p.add_argument("--learning-curve", action="store_true")
     p.add_argument("--smoothness", action="store_true")
+    p.add_argument("--no-lift-off", action="store_true",
+                   help="skip item 2 (the vehicle model of every test scenario, ~15 min)")
     p.add_argument("--out", default=None, help="write the figures as JSON here")
     args = p.parse_args()
     model = load_model(args.model)
@@ -78,22 +100,9 @@ def main() -> None:
         out["fit"][name] = e
         print(f"   {name:5s} {len(rows):5d} scenarios: {100 * e:5.2f} %")
 
-    print("2. test error by wheel lift-off (vehicle model of each test scenario)")
-    gf = get_green(model.meta["soil"])
     te = parts["test"]
-    ratio = np.array([lowest_contact_ratio(domain.SHAPES[shape_idx[i]], cont[i], gf)
-                      for i in te])
-    rel = np.abs(model.predict_arrays(shape_idx[te], cont[te]).value_m_s / y[te] - 1)
-    out["lift_off"] = {}
-    for label, mask in (("contact kept (linear chain)", ratio > 1e-9),
-                        ("a wheel lifts off", ratio <= 1e-9)):
-        e = float(np.median(rel[mask])) if mask.any() else float("nan")
-        q = float(np.quantile(rel[mask], 0.95)) if mask.any() else float("nan")
-        w = float(np.quantile(rel[mask], 0.95, axis=0).max()) if mask.any() else float("nan")
-        out["lift_off"][label] = {"n": int(mask.sum()), "median": e, "p95": q,
-                                  "worst_column_p95": w}
-        print(f"   {label:28s} {int(mask.sum()):4d} scenarios: median {100 * e:5.2f} %, "
-              f"p95 {100 * q:5.1f} %, worst column p95 {100 * w:5.1f} %")
+    if not args.no_lift_off:
+        lift_off(model, shape_idx, cont, y, te, out)
 
     if args.learning_curve:
         print("3. learning curve (ensemble retrained on part of the training rows)")
@@ -116,6 +125,7 @@ def main() -> None:
         print("4. smoothness of the targets (full solver, 21-point sweeps, watts 60 mm, "
               "tyre x2)")
         out["smoothness"] = {}
+        gf = get_green(model.meta["soil"])
         for name, values, make in (
                 ("speed 40-41 km/h", np.linspace(40.0, 41.0, 21),
                  lambda u: Scenario(Hump("watts", 0.06, 3.0), u / 3.6, 2.0)),
