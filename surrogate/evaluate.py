@@ -229,11 +229,9 @@ def evaluate(model_dir, data_dir, out_dir, *, baselines=("knn", "gp"),
                          "overall_median": float(np.median(relative_error(y[te], p))),
                          "meets_target": bool(worst_med <= TARGET_MEDIAN
                                               and worst_p95 <= TARGET_P95)}
-    summary["mlp"]["interval"] = (
-        {"level": None, "coverage": None, "worst_coverage": None, "median_factor": None}
-        if mlp.half_width_ln is None else
-        {"level": model.interval_level} | interval_summary(y[te], mlp.value_m_s,
-                                                            mlp.half_width_ln))
+    summary["mlp"]["interval"] = {"level": model.interval_level} | (
+        interval_summary(y[te], mlp.value_m_s, mlp.half_width_ln)
+        or {"coverage": None, "worst_coverage": None, "median_factor": None})
     limits = limit_distance_table(
         y[te], preds, half_widths=None if mlp.half_width_ln is None
         else {"mlp": mlp.half_width_ln})

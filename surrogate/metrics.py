@@ -53,10 +53,14 @@ def interval_coverage(abs_log_err: np.ndarray, half_width: np.ndarray) -> np.nda
     return np.mean(np.asarray(abs_log_err) <= np.asarray(half_width), axis=0)
 
 
-def interval_summary(y_true: np.ndarray, y_pred: np.ndarray, half_width_ln: np.ndarray) -> dict:
+def interval_summary(y_true: np.ndarray, y_pred: np.ndarray,
+                     half_width_ln: np.ndarray | None) -> dict | None:
     """How often value x exp(+-half_width_ln) holds the true values (m/s): ``coverage``
     over all cells, ``worst_coverage`` (lowest over the columns) and ``median_factor``
-    (median of exp(half-width): the interval is value x/ that)."""
+    (median of exp(half-width): the interval is value x/ that); None without an interval
+    (``half_width_ln`` None: an uncalibrated checkpoint)."""
+    if half_width_ln is None:
+        return None
     cov = interval_coverage(np.abs(np.log(np.asarray(y_pred) / np.asarray(y_true))),
                             half_width_ln)
     return {"coverage": float(cov.mean()), "worst_coverage": float(cov.min()),

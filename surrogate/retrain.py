@@ -36,6 +36,7 @@ from pathlib import Path
 
 from highfi.errors import InputError
 from surrogate.config import TrainConfig
+from surrogate.dataset import write_json
 from surrogate.model import replace_dir
 from surrogate.paths import data_dir, green_dir, models_dir
 
@@ -161,12 +162,6 @@ def stage_dataset(ctx: RetrainContext) -> dict:
     return {"dataset_dir": str(ctx.dataset_dir), "n": len(load_dataset(ctx.dataset_dir))}
 
 
-def _write_params(path: Path, params: dict) -> None:
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(params, indent=2, sort_keys=True) + "\n")
-    tmp.replace(path)
-
-
 def stage_train(ctx: RetrainContext) -> dict:
     from surrogate.train import epoch_bar, train_dir
 
@@ -263,9 +258,9 @@ def retrain(soil_file: str | Path, *, work: str | Path | None = None, n: int = 4
                  "training set are kept")
             for stage in TRAINING_STAGES:
                 marker_path(work, stage).unlink(missing_ok=True)
-            _write_params(ppath, params)
+            write_json(ppath, params)
     else:
-        _write_params(ppath, params)
+        write_json(ppath, params)
     ctx = RetrainContext(soil_file=soil_file, work=work, n=n, seed=seed, jobs=jobs,
                          backend=backend, scheduler=scheduler, config=config, runner=runner,
                          progress=progress, echo=echo, x_by_reciprocity=x_by_reciprocity)

@@ -231,8 +231,8 @@ def train(df, config: TrainConfig | None = None, *, progress=None
                                                              "worst_p95", "overall_median")}
                            | {"per_output": {"median": summary["median"],
                                              "p95": summary["p95"]}}
-                           | {"interval": None if pred.half_width_ln is None else
-                              interval_summary(y[te], pred.value_m_s, pred.half_width_ln)}}
+                           | {"interval": interval_summary(y[te], pred.value_m_s,
+                                                           pred.half_width_ln)}}
     else:
         meta["metrics"] = {"test": None}
     return SurrogateModel(ens, meta), meta
@@ -276,8 +276,8 @@ def calibrate_dir(model_dir: str | Path, data: str | Path, level: float = 0.95, 
     meta["interval"] = interval_calibration(model, shape_idx[va], cont[va], y[va], level)
     if len(te) and meta.get("metrics", {}).get("test"):
         pred = SurrogateModel(model.ensemble, meta).predict_arrays(shape_idx[te], cont[te])
-        meta["metrics"]["test"]["interval"] = None if pred.half_width_ln is None else \
-            interval_summary(y[te], pred.value_m_s, pred.half_width_ln)
+        meta["metrics"]["test"]["interval"] = interval_summary(y[te], pred.value_m_s,
+                                                               pred.half_width_ln)
     path = Path(model.path) / META_FILE
     write_json(path, meta)
     if echo is not None and meta["interval"]["factor"] is None:
