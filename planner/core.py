@@ -250,9 +250,8 @@ def surrogate_estimate(model, scenario: Scenario,
     """The surrogate's estimate, its band and the reasons to fall back (if any)."""
     from surrogate import domain
 
-    res = model.predict([scenario])[0]
-    shape_idx, cont = domain.scenario_inputs([scenario])
-    pred = model.predict_arrays(shape_idx, cont)
+    results, pred = model.predict_with_arrays([scenario])
+    res = results[0]
     shape = (len(domain.INDICATORS), len(domain.OUT_COMPONENTS), len(domain.DISTANCES))
     j = domain.OUT_COMPONENTS.index("max")
     sp = pred.spread.reshape(shape)[:, j]

@@ -12,6 +12,7 @@ accuracy target is relative); the shape is the first coordinate cut in three. Wi
     out_dir/manifest.json          inputs, outputs, code version, soil id, Green's-function
                                    hash, design parameters, the shard table
     out_dir/shard-00000.parquet    scenarios [0, shard_size), then [shard_size, 2 shard_size) ...
+    out_dir/pack-00000-00079.parquet   shards 0 to 79 in one file, once all are finished
 
 Each shard covers a fixed range of scenario indices, is computed by one worker and is
 written by the parent process atomically (temporary file + ``os.replace``), so after a
@@ -24,6 +25,19 @@ on a ``distributed.Client``).
 A larger ``n`` with the same seed continues a Sobol set: the first scenarios of a longer
 Sobol design are the shorter design, so the finished shards are kept and only the new
 scenarios are run (the result equals a set generated at the larger ``n`` from the start).
+
+Packs: a 50-row shard is largely Parquet footer (one column chunk per output: 17-40 KB of
+metadata next to 37-76 KB of numbers), so when a run of ``pack_shards`` consecutive full shards is
+finished they are copied into one pack file, the pack is entered in the manifest, and only
+then are the shards deleted (each step atomic: a kill between two of them leaves either
+the shards or the pack in the manifest, and the next run completes the step). The outputs
+are stored as float32 (7 significant digits, far below the 0.1 % smoothness of the
+targets) with Parquet's byte-stream-split encoding: about 0.7 KB per scenario in a pack,
+against 2.7 KB in the float64 shards of format version 1. ``load_dataset`` rounds the
+outputs of a version-1 shard to float32 once its set is version 2, so a set reads the same
+whether a shard is loose, packed, or was written before the format changed. A version-1 set
+is upgraded in place by re-running its ``generate`` call (the numbers change by at most
+6e-8 relative, so a model trained on the version-1 set sees another dataset hash).
 
 A scenario whose run raises does not stop the generation: it is recorded with its
 message (column ``error`` of its shard), left out of the set with a warning, and its shard
@@ -58,11 +72,14 @@ from surrogate import domain
 from surrogate.paths import green_dir
 
 FORMAT = "humpvib-dataset"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+READABLE_VERSIONS = (1, 2)  # 1: float64 outputs in shards, no packs
 MANIFEST = "manifest.json"
 METHODS = ("sobol", "lhs")
 BACKENDS = ("loky", "dask")
 DEFAULT_SHARD_SIZE = 50
+DEFAULT_PACK_SHARDS = 80  # 4,000 scenarios per pack at the default shard size
+OUTPUT_DTYPE = "float32"  # of the stored outputs from format version 2
 ERROR_COLUMN = "error"  # per scenario: "" or the message of a failed run
 
 
@@ -114,6 +131,11 @@ def shard_ranges(n: int, shard_size: int) -> list[tuple[int, int]]:
 
 def shard_name(k: int) -> str:
     return f"shard-{k:05d}.parquet"
+
+
+def pack_name(first: int, last: int) -> str:
+    """File of the pack that holds shards ``first`` to ``last`` (inclusive)."""
+    return f"pack-{first:05d}-{last:05d}.parquet"
 
 
 # --------------------------------------------------------------------------- runners
@@ -226,15 +248,29 @@ def _shard_table(start: int, shape_idx, cont, outputs, errors):
     for j, name in enumerate(domain.CONTINUOUS):
         cols[name] = pa.array(np.asarray(cont[:, j], dtype=np.float64))
     for j, name in enumerate(domain.OUTPUT_COLUMNS):
-        cols[name] = pa.array(np.ascontiguousarray(outputs[:, j], dtype=np.float64))
+        cols[name] = pa.array(np.ascontiguousarray(outputs[:, j], dtype=OUTPUT_DTYPE))
     cols[ERROR_COLUMN] = pa.array(list(errors), type=pa.string())
     return pa.table(cols)
 
 
+def _outputs_as(schema, dtype):
+    """``schema`` with the output columns of numpy type ``dtype``, the rest unchanged."""
+    import pyarrow as pa
+
+    out, typ = set(domain.OUTPUT_COLUMNS), pa.from_numpy_dtype(np.dtype(dtype))
+    return pa.schema([pa.field(f.name, typ) if f.name in out else f for f in schema])
+
+
 def _write_shard(path: Path, table) -> None:
+    """A shard or a pack, atomically. Byte-stream-split floats compress (the exponent
+    bytes of neighbouring rows agree); no column statistics, which nothing reads and which
+    would double the footer."""
     import pyarrow.parquet as pq
 
-    _atomic_write_bytes(path, lambda p: pq.write_table(table, p, compression="zstd"))
+    floats = [*domain.CONTINUOUS, *domain.OUTPUT_COLUMNS]
+    _atomic_write_bytes(path, lambda p: pq.write_table(
+        table, p, compression="zstd", write_statistics=False,
+        use_dictionary=["shape", ERROR_COLUMN], use_byte_stream_split=floats))
 
 
 def _shard_ok(path: Path, rows: int) -> bool:
@@ -309,6 +345,8 @@ def _manifest(*, soil_id, vehicle, green_hash, n, seed, method, bounds, shard_si
                    "bounds": domain.bounds_to_json(bounds),
                    "log_uniform": True, "design_sha256": h},
         "shard_size": shard_size,
+        "output_dtype": OUTPUT_DTYPE,
+        "packs": [],
         "shards": [{"file": shard_name(k), "start": a, "stop": b}
                    for k, (a, b) in enumerate(ranges)],
         "inputs": {"shape": list(domain.SHAPES), "height_m": "m", "length_m": "m",
@@ -321,11 +359,17 @@ def _manifest(*, soil_id, vehicle, green_hash, n, seed, method, bounds, shard_si
     }
 
 
-_VOLATILE = ("created_utc", "complete", "n_failed_last_run")
+_VOLATILE = ("created_utc", "complete", "n_failed_last_run", "packs")
+_FORMAT_KEYS = ("format_version", "output_dtype")  # a readable older version is upgraded
 
 
 def _same_dataset(a: dict, b: dict) -> list[str]:
-    return sorted(k for k in set(a) | set(b) if k not in _VOLATILE and a.get(k) != b.get(k))
+    """Keys in which manifest ``a`` (on disk) and ``b`` (of this call) describe different
+    datasets; not the file layout (packs), nor the format of an ``a`` this code reads."""
+    skip = set(_VOLATILE)
+    if a.get("format_version") in READABLE_VERSIONS:
+        skip |= set(_FORMAT_KEYS)
+    return sorted(k for k in set(a) | set(b) if k not in skip and a.get(k) != b.get(k))
 
 
 def _design_sha256(shape_idx: np.ndarray, cont: np.ndarray) -> str:
@@ -367,6 +411,7 @@ def generate(
     method: str = "sobol",
     green_hash: str | Callable[[], str | None] | None = None,
     vehicle: str = domain.DEFAULT_VEHICLE,
+    pack_shards: int = DEFAULT_PACK_SHARDS,
 ) -> Path:
     """Generate (or resume) a training set in ``out_dir``; return ``out_dir``.
 
@@ -379,6 +424,8 @@ def generate(
     progress : tqdm bar (True), nothing (False) or a callback ``progress(done, total)``
     green_hash : hash of the soil's Green's functions, or a callable returning it; default
         :func:`default_green_hash` (of ``data/green/<soil id>/green.npz``)
+    pack_shards : finished full shards copied into one pack file (0 or 1: never pack); the
+        layout only, a set reads the same packed or not
 
     Raises :class:`InputError` if ``out_dir`` holds a different dataset (other design,
     soil, Green's functions, code version or runner): a set never mixes two of them. A
@@ -419,18 +466,20 @@ def generate(
                              f"{', '.join(diff)}); resume only with the same parameters, or "
                              "use another directory")
         manifest["created_utc"] = old.get("created_utc")
+        manifest["packs"] = _kept_packs(out, old.get("packs", []), manifest["shards"])
     else:
         manifest["created_utc"] = datetime.now(UTC).isoformat(timespec="seconds")
     manifest["complete"] = False
     write_json(mpath, manifest)
-    for tmp in out.glob(".shard-*.tmp"):  # leftovers of an interrupted write
+    for tmp in [*out.glob(".shard-*.tmp"), *out.glob(".pack-*.tmp")]:  # interrupted writes
         tmp.unlink(missing_ok=True)
 
+    packed = _packed_shards(manifest["packs"])
     todo = []
     done_rows = 0
     for k, sh in enumerate(manifest["shards"]):
         a, b = sh["start"], sh["stop"]
-        if _shard_ok(out / sh["file"], b - a):
+        if k in packed or _shard_ok(out / sh["file"], b - a):
             done_rows += b - a
         else:
             todo.append((k, a, b))
@@ -448,14 +497,76 @@ def generate(
     finally:
         if bar is not None:
             bar.close()
+    pack_shards = int(check_range("pack_shards", pack_shards, 0, 1_000_000, "shards"))
+    if pack_shards >= 2:
+        _pack(out, manifest, pack_shards)
     manifest["complete"] = not failed
     manifest["n_failed_last_run"] = len(failed)
     write_json(mpath, manifest)
+    _remove_packed_shards(out, manifest)
     if failed:
         first = "; ".join(f"scenario {i}: {e}" for i, e in failed[:3])
         warnings.warn(f"{len(failed)} scenario(s) failed and are left out of {str(out)!r} "
                       f"(re-run the same command to retry them): {first}", stacklevel=2)
     return out
+
+
+# ------------------------------------------------------------------------- packs
+
+def _packed_shards(packs: list[dict]) -> dict[int, dict]:
+    """{shard number: the pack that holds it}."""
+    return {k: pk for pk in packs for k in range(pk["first_shard"], pk["last_shard"] + 1)}
+
+
+def _kept_packs(out: Path, packs: list[dict], shards: list[dict]) -> list[dict]:
+    """The packs of an earlier run that still hold whole shards of this run's table (a
+    longer Sobol design keeps its first shards) and whose file is sound; any other pack is
+    dropped and its shards, if their files are gone too, are run again."""
+    kept = []
+    for pk in packs:
+        f, last = pk["first_shard"], pk["last_shard"]
+        if (last < len(shards) and shards[f]["start"] == pk["start"]
+                and shards[last]["stop"] == pk["stop"]
+                and _shard_ok(out / pk["file"], pk["stop"] - pk["start"])):
+            kept.append(pk)
+    return kept
+
+
+def _pack(out: Path, manifest: dict, pack_shards: int) -> None:
+    """Copy every run of ``pack_shards`` consecutive full, finished shards that is not yet
+    packed into one pack file, and enter it in ``manifest["packs"]`` (not yet written)."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    shards, size = manifest["shards"], manifest["shard_size"]
+    packed = _packed_shards(manifest["packs"])
+    for first in range(0, len(shards) - pack_shards + 1, pack_shards):
+        group = range(first, first + pack_shards)
+        if any(k in packed for k in group):
+            continue
+        if not all(shards[k]["stop"] - shards[k]["start"] == size
+                   and _shard_ok(out / shards[k]["file"], size) for k in group):
+            continue
+        table = pa.concat_tables([pq.read_table(out / shards[k]["file"]) for k in group])
+        # a version-1 shard holds float64 outputs
+        table = table.cast(_outputs_as(table.schema, OUTPUT_DTYPE))
+        last = first + pack_shards - 1
+        pk = {"file": pack_name(first, last), "first_shard": first, "last_shard": last,
+              "start": shards[first]["start"], "stop": shards[last]["stop"]}
+        _write_shard(out / pk["file"], table)
+        manifest["packs"].append(pk)
+    manifest["packs"].sort(key=lambda pk: pk["first_shard"])
+
+
+def _remove_packed_shards(out: Path, manifest: dict) -> None:
+    """Delete the shard files whose rows are in a pack of the (written) manifest, and pack
+    files the manifest does not list (left by a run killed before it could list them)."""
+    for k in _packed_shards(manifest["packs"]):
+        (out / shard_name(k)).unlink(missing_ok=True)
+    listed = {pk["file"] for pk in manifest["packs"]}
+    for f in out.glob("pack-*.parquet"):
+        if f.name not in listed:
+            f.unlink(missing_ok=True)
 
 
 def _progress(progress, total: int, initial: int):
@@ -531,9 +642,9 @@ def read_manifest(path: str | Path) -> dict:
         raise InputError(f"dataset {str(d)!r}: {MANIFEST} does not parse ({exc})") from None
     if not isinstance(m, dict) or m.get("format") != FORMAT:
         raise InputError(f"dataset {str(d)!r}: {MANIFEST} is not a {FORMAT} manifest")
-    if m.get("format_version") != FORMAT_VERSION:
+    if m.get("format_version") not in READABLE_VERSIONS:
         raise InputError(f"dataset {str(d)!r}: format_version = {m.get('format_version')!r};"
-                         f" this code reads {FORMAT_VERSION}")
+                         f" this code reads {', '.join(map(str, READABLE_VERSIONS))}")
     return m
 
 
@@ -549,23 +660,35 @@ def load_dataset(path: str | Path):
     d = Path(path)
     m = read_manifest(d)
     expected = ["scenario_index", *domain.INPUT_COLUMNS, *domain.OUTPUT_COLUMNS, ERROR_COLUMN]
+    shards = m["shards"]
+    packs = m.get("packs", [])
+    packed = _packed_shards(packs)
+    parts = [(pk["file"], pk["start"], pk["stop"]) for pk in packs]
+    parts += [(sh["file"], sh["start"], sh["stop"]) for k, sh in enumerate(shards)
+              if k not in packed]
     tables = []
-    for sh in m["shards"]:
-        f = d / sh["file"]
+    for name, start, stop in sorted(parts, key=lambda part: part[1]):
+        f = d / name
         if not f.exists():
+            if name.startswith("pack-"):
+                raise InputError(f"dataset {str(d)!r}: pack {name} (scenarios {start}-"
+                                 f"{stop - 1}) is missing; re-run the generation to redo it")
             continue
         try:
             t = pq.read_table(f)
         except (pa.ArrowException, OSError) as exc:
-            raise InputError(f"dataset {str(d)!r}: shard {sh['file']} is corrupt ({exc}); "
+            kind = "pack" if name.startswith("pack-") else "shard"
+            raise InputError(f"dataset {str(d)!r}: {kind} {name} is corrupt ({exc}); "
                              "delete it and re-run the generation to redo it") from None
         idx = t.column("scenario_index").to_numpy() if "scenario_index" in t.column_names \
             else None
         if (t.column_names != expected or idx is None
-                or not np.array_equal(idx, np.arange(sh["start"], sh["stop"]))):
-            raise InputError(f"dataset {str(d)!r}: shard {sh['file']} does not hold scenarios "
-                             f"{sh['start']}-{sh['stop'] - 1} with the expected columns")
-        tables.append(t)
+                or not np.array_equal(idx, np.arange(start, stop))):
+            raise InputError(f"dataset {str(d)!r}: {name} does not hold scenarios "
+                             f"{start}-{stop - 1} with the expected columns")
+        if m.get("output_dtype") == OUTPUT_DTYPE:  # version 2: a version-1 shard rounded
+            t = t.cast(_outputs_as(t.schema, OUTPUT_DTYPE))
+        tables.append(t.cast(_outputs_as(t.schema, np.float64)))
     if tables:
         df = pa.concat_tables(tables).to_pandas()
     else:

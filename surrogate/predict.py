@@ -146,11 +146,16 @@ class SurrogateModel:
         ``uncertainty = {"ppv_rel": spread of ln PPV "max" per distance}``, plus
         ``"ppv_rel_95"`` and ``"kbf_max_rel_95"``, the ln half-widths of the calibrated
         interval, for a calibrated checkpoint), from one forward pass over the whole list."""
+        return self.predict_with_arrays(scenarios)[0]
+
+    def predict_with_arrays(self, scenarios) -> tuple[list[Result], Prediction | None]:
+        """:meth:`predict`'s results and the :class:`Prediction` of the same forward pass
+        (every output's spread and half-width; None for an empty list)."""
         if isinstance(scenarios, Scenario):
             raise InputError("predict takes a list of Scenario (wrap a single one: [scenario])")
         scenarios = list(scenarios)
         if not scenarios:
-            return []
+            return [], None
         shape_idx, cont = domain.scenario_inputs(scenarios)
         self._check_soil(scenarios)
         trained = np.array([s.vehicle == self.vehicle and s.contact == "radial"
@@ -177,7 +182,7 @@ class SurrogateModel:
                 {"ppv_rel": ppv_rel[i], f"ppv_rel_{pct}": half[i, 0],
                  f"kbf_max_rel_{pct}": half[i, 1]},
             ))
-        return out
+        return out, pred
 
     def domain_report(self, scenario: Scenario) -> list[str]:
         """Why ``scenario`` is outside the domain of validity ([] if it is inside)."""

@@ -332,7 +332,8 @@ def test_models_green_functions_and_results_are_cached(demo_dir, tmp_path, monke
     # the file read behind highfi.pipeline.get_green (which the app and run() both call)
     monkeypatch.setattr(highfi.pipeline, "load_green",
                         counted("load_green", highfi.pipeline.load_green))
-    monkeypatch.setattr(SurrogateModel, "predict", counted("predict", SurrogateModel.predict))
+    monkeypatch.setattr(SurrogateModel, "predict_with_arrays",
+                        counted("predict", SurrogateModel.predict_with_arrays))
     at = run_app()
     for v in (40.0, 30.0, 40.0, 30.0):  # two scenarios, each asked for twice
         at.number_input(key="speed_kmh").set_value(v).run()

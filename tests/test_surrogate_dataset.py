@@ -115,14 +115,16 @@ def test_generate_writes_shards_and_manifest(tmp_path):
     df = load_dataset(out)
     assert df.shape == (23, 1 + len(domain.INPUT_COLUMNS) + 184)
     assert list(df["scenario_index"]) == list(range(23))
-    # rows are the runner's numbers for the design's scenarios
+    # rows are the runner's numbers for the design's scenarios, the outputs stored as
+    # float32 (rounded to nearest) and the inputs exactly
     sc = design(23, seed=2)
     for i in (0, 11, 22):
         r = toy_run(sc[i])
         assert df.loc[i, "shape"] == sc[i].hump.shape
         assert df.loc[i, "speed_m_s"] == sc[i].speed_m_s
-        assert df.loc[i, "ppv_z_08m"] == r.ppv_m_s["z"][6]
-        assert df.loc[i, "kbf_max_max_24m"] == r.kbf_max_m_s["max"][22]
+        assert df.loc[i, "ppv_z_08m"] == np.float32(r.ppv_m_s["z"][6])
+        assert df.loc[i, "kbf_max_max_24m"] == np.float32(r.kbf_max_m_s["max"][22])
+        assert df.loc[i, "ppv_z_08m"] != r.ppv_m_s["z"][6]  # so the rounding is seen
 
 
 def test_generate_refuses_to_mix_datasets(tmp_path):
@@ -244,7 +246,136 @@ def test_default_runner_is_the_full_solver(tmp_path):
     for i, s in enumerate(design(2, seed=9)):
         r = run(s)
         assert r.source == "highfi-green"
-        assert df.loc[i, "ppv_max_08m"] == r.ppv_m_s["max"][6]
+        assert df.loc[i, "ppv_max_08m"] == np.float32(r.ppv_m_s["max"][6])
+
+
+# ------------------------------------------------------------------------------- packs
+
+class _CountingRunner(ToyRunner):
+    calls: list = []
+
+    def __call__(self, scenario):
+        _CountingRunner.calls.append(scenario)
+        return super().__call__(scenario)
+
+
+def _packed_pair(tmp_path, n=23, **kw):
+    """(loose reference set, packed set): shards of 2, packs of 3 shards."""
+    kw = dict(seed=4, runner=_CountingRunner(), progress=False, shard_size=2, **kw)
+    ref = generate(tmp_path / "loose", n=n, pack_shards=0, **kw)
+    return ref, kw
+
+
+def test_packs_hold_finished_full_shards_and_read_the_same(tmp_path):
+    ref, kw = _packed_pair(tmp_path)
+    out = generate(tmp_path / "packed", n=23, pack_shards=3, **kw)
+    files = sorted(p.name for p in out.iterdir())
+    # shards 0-8 in three packs; 9 and 10 are full but their group holds the short
+    # shard 11 (scenario 22 alone), so they stay loose
+    assert files == [MANIFEST, "pack-00000-00002.parquet", "pack-00003-00005.parquet",
+                     "pack-00006-00008.parquet"] + [shard_name(k) for k in (9, 10, 11)]
+    m = json.loads((out / MANIFEST).read_text())
+    assert m["format_version"] == 2 and m["output_dtype"] == "float32"
+    assert [(p["first_shard"], p["last_shard"], p["start"], p["stop"]) for p in m["packs"]] \
+        == [(0, 2, 0, 6), (3, 5, 6, 12), (6, 8, 12, 18)]
+    df, ref_df = load_dataset(out), load_dataset(ref)
+    pd.testing.assert_frame_equal(df, ref_df, check_exact=True)
+    assert dataset_hash(df) == dataset_hash(ref_df)
+    # a pack is one file instead of three, each mostly Parquet footer
+    pack = (out / "pack-00000-00002.parquet").stat().st_size
+    assert pack < 0.5 * sum((ref / shard_name(k)).stat().st_size for k in range(3))
+
+
+def test_a_longer_design_keeps_its_packs(tmp_path):
+    ref, kw = _packed_pair(tmp_path, n=40)
+    generate(tmp_path / "grown", n=23, pack_shards=3, **kw)
+    _CountingRunner.calls = []
+    grown = generate(tmp_path / "grown", n=40, pack_shards=3, **kw)
+    assert len(_CountingRunner.calls) == 40 - 22  # the short shard 11 is redone as full
+    fresh = generate(tmp_path / "fresh", n=40, pack_shards=3, **kw)
+    assert sorted(p.name for p in grown.iterdir()) == sorted(p.name for p in fresh.iterdir())
+    pd.testing.assert_frame_equal(load_dataset(grown), load_dataset(ref), check_exact=True)
+    for f in fresh.glob("pack-*.parquet"):  # bit for bit, the old packs and the new ones
+        assert (grown / f.name).read_bytes() == f.read_bytes()
+
+
+def test_a_kill_between_the_packing_steps_loses_nothing(tmp_path, monkeypatch):
+    import surrogate.dataset as ds
+
+    ref, kw = _packed_pair(tmp_path)
+    ref_df = load_dataset(ref)
+    real_write_json = ds.write_json
+
+    def killed_before_listing(path, doc):
+        if doc.get("packs"):
+            raise KeyboardInterrupt  # the packs are written, the manifest does not list them
+        real_write_json(path, doc)
+
+    def killed_before_deleting(out, manifest):
+        raise KeyboardInterrupt  # the manifest lists the packs, the shards are still there
+
+    for name, kill in (("write_json", killed_before_listing),
+                       ("_remove_packed_shards", killed_before_deleting)):
+        out = tmp_path / name
+        with monkeypatch.context() as mp:
+            mp.setattr(ds, name, kill)
+            with pytest.raises(KeyboardInterrupt):
+                generate(out, n=23, pack_shards=3, **kw)
+        assert len(list(out.glob("pack-*.parquet"))) == 3
+        assert len(list(out.glob("shard-*.parquet"))) == 12
+        pd.testing.assert_frame_equal(load_dataset(out), ref_df, check_exact=True)
+        _CountingRunner.calls = []
+        generate(out, n=23, pack_shards=3, **kw)  # the next run completes the step
+        assert _CountingRunner.calls == []
+        assert len(list(out.glob("shard-*.parquet"))) == 3
+        assert len(json.loads((out / MANIFEST).read_text())["packs"]) == 3
+        pd.testing.assert_frame_equal(load_dataset(out), ref_df, check_exact=True)
+
+
+def test_a_lost_pack_is_reported_and_redone(tmp_path):
+    ref, kw = _packed_pair(tmp_path)
+    out = generate(tmp_path / "packed", n=23, pack_shards=3, **kw)
+    (out / "pack-00003-00005.parquet").unlink()
+    with pytest.raises(InputError, match=r"pack pack-00003-00005.parquet \(scenarios 6-11\) "
+                                         "is missing"):
+        load_dataset(out)
+    _CountingRunner.calls = []
+    generate(out, n=23, pack_shards=3, **kw)
+    assert len(_CountingRunner.calls) == 6
+    pd.testing.assert_frame_equal(load_dataset(out), load_dataset(ref), check_exact=True)
+    (out / "pack-00000-00002.parquet").write_bytes(b"PAR1 not a parquet file")
+    with pytest.raises(InputError, match="pack pack-00000-00002.parquet is corrupt"):
+        load_dataset(out)
+
+
+def test_a_version_1_set_is_upgraded_in_place(tmp_path, monkeypatch):
+    """Format version 1 stored float64 outputs in shards only. Re-running its command
+    packs it; it then reads as float32-rounded numbers, the same as a set made today."""
+    import surrogate.dataset as ds
+
+    ref, kw = _packed_pair(tmp_path)
+    old = tmp_path / "v1"
+    with monkeypatch.context() as mp:
+        mp.setattr(ds, "OUTPUT_DTYPE", "float64")
+        generate(old, n=23, pack_shards=0, **kw)
+    m = json.loads((old / MANIFEST).read_text())
+    for key in ("output_dtype", "packs"):  # what version 1 did not write
+        del m[key]
+    (old / MANIFEST).write_text(json.dumps(dict(m, format_version=1)))
+    v1 = load_dataset(old)
+    r = toy_run(design(23, seed=4)[5])
+    assert v1.loc[5, "ppv_y_03m"] == r.ppv_m_s["y"][1]  # float64, as it was stored
+    _CountingRunner.calls = []
+    generate(old, n=23, pack_shards=3, **kw)
+    assert _CountingRunner.calls == []
+    m = json.loads((old / MANIFEST).read_text())
+    assert m["format_version"] == 2 and len(m["packs"]) == 3
+    v2 = load_dataset(old)
+    pd.testing.assert_frame_equal(v2, load_dataset(ref), check_exact=True)
+    # the loose version-1 shards (9-11) are float64 on disk and read rounded
+    assert v2.loc[22, "ppv_y_03m"] == np.float32(toy_run(design(23, seed=4)[22]).ppv_m_s["y"][1])
+    y1, y2 = (d[list(domain.OUTPUT_COLUMNS)].to_numpy() for d in (v1, v2))
+    assert 0 < np.max(np.abs(y2 / y1 - 1)) <= 2.0 ** -24
 
 
 # ------------------------------------------------------------------------- resume, kill

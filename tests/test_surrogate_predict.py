@@ -62,6 +62,13 @@ def test_batched_equals_one_by_one(model):
         np.testing.assert_allclose(b.uncertainty["ppv_rel"], s.uncertainty["ppv_rel"],
                                    rtol=1e-4, atol=1e-6)
     assert model.predict([]) == []
+    # the results with the arrays of the same pass (what the app reads the band from)
+    results, pred = model.predict_with_arrays(scenarios)
+    assert [r.to_dict() for r in results] == [r.to_dict() for r in batch]
+    arrays = model.predict_arrays(*_inputs(scenarios))
+    np.testing.assert_array_equal(pred.value_m_s, arrays.value_m_s)
+    np.testing.assert_array_equal(pred.spread, arrays.spread)
+    assert model.predict_with_arrays([]) == ([], None)
 
 
 def test_result_document(model):
