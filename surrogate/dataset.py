@@ -26,18 +26,19 @@ A larger ``n`` with the same seed continues a Sobol set: the first scenarios of 
 Sobol design are the shorter design, so the finished shards are kept and only the new
 scenarios are run (the result equals a set generated at the larger ``n`` from the start).
 
-Packs: a 50-row shard is largely Parquet footer (one column chunk per output: 17-40 KB of
-metadata next to 37-76 KB of numbers), so when a run of ``pack_shards`` consecutive full shards is
-finished they are copied into one pack file, the pack is entered in the manifest, and only
-then are the shards deleted (each step atomic: a kill between two of them leaves either
-the shards or the pack in the manifest, and the next run completes the step). The outputs
+Packs: a 50-row shard is largely Parquet footer (one column chunk per output: 17-40 KB
+of metadata next to 37-76 KB of numbers), so when a run of ``pack_shards`` consecutive
+full shards is finished they are copied into one pack file, the pack is entered in the
+manifest, and only then are the shards deleted (each step atomic: a kill between two of
+them leaves either the shards or the pack in the manifest, and the next run completes the
+step). The outputs
 are stored as float32 (7 significant digits, far below the 0.1 % smoothness of the
 targets) with Parquet's byte-stream-split encoding: about 0.7 KB per scenario in a pack,
 against 2.7 KB in the float64 shards of format version 1. ``load_dataset`` rounds the
 outputs of a version-1 shard to float32 once its set is version 2, so a set reads the same
 whether a shard is loose, packed, or was written before the format changed. A version-1 set
 is upgraded in place by re-running its ``generate`` call (the numbers change by at most
-6e-8 relative, so a model trained on the version-1 set sees another dataset hash).
+2^-24 = 6e-8 relative, so a model trained on the version-1 set sees another dataset hash).
 
 A scenario whose run raises does not stop the generation: it is recorded with its
 message (column ``error`` of its shard), left out of the set with a warning, and its shard
@@ -436,6 +437,7 @@ def generate(
     n = int(check_range("n", n, 1, 10_000_000, "scenarios"))
     jobs = int(check_range("jobs", jobs, 1, 4096, "processes"))
     shard_size = int(check_range("shard_size", shard_size, 1, 100_000, "scenarios"))
+    pack_shards = int(check_range("pack_shards", pack_shards, 0, 1_000_000, "shards"))
     check_choice("backend", backend, BACKENDS)
     soil_id, _ = _resolve_soil(soil)
     if runner is None:
@@ -497,7 +499,6 @@ def generate(
     finally:
         if bar is not None:
             bar.close()
-    pack_shards = int(check_range("pack_shards", pack_shards, 0, 1_000_000, "shards"))
     if pack_shards >= 2:
         _pack(out, manifest, pack_shards)
     manifest["complete"] = not failed

@@ -10,9 +10,13 @@ scaled features and ln outputs) and writes:
     errors.json           the same plus a summary per model (worst median and p95, the
                           interval's coverage) and the limit-distance table
     limits.csv            model, limit, verdict agreement, limit-distance error (m)
+    error_by_input.csv    model, input, bin, median and p95 relative error of the scenarios in
+                          it (every indicator, component and distance pooled): where in
+                          the domain a model is weak
     parity.png            predicted against full-solver PPV and KB_F,max ("max" component)
     error_vs_distance.png median and 95th-percentile relative error versus distance
     limit_distance.png    model against full-solver limit distance, per limit
+    error_by_input.png    the ensemble's median and p95 error against each input
 
 Relative error = |predicted / full solver - 1| in linear units. The DESIGN.md target is
 median <= 1.5 % and 95th percentile <= 5 % for every indicator, component and distance.
@@ -133,6 +137,36 @@ def error_table(y_true: np.ndarray, y_pred: np.ndarray, model_name: str) -> list
     return rows
 
 
+INPUT_BINS = 8
+
+
+def error_by_input_table(shape_idx: np.ndarray, cont: np.ndarray, err: np.ndarray,
+                         model_name: str, bounds, n_bins: int = INPUT_BINS) -> list[dict]:
+    """Median and 95th percentile of the relative errors ``err`` (n scenarios, 184), all
+    cells of a scenario pooled, per shape and per bin of each continuous input. The bins
+    are equal in the logarithm over ``bounds`` (the design is log-uniform, so they hold
+    about equal numbers of scenarios). Empty bins are left out."""
+    rows = []
+
+    def row(name, lo, hi, sel):
+        e = err[sel]
+        rows.append({"model": model_name, "input": name, "lo": lo, "hi": hi,
+                     "n_scenarios": int(sel.sum()),
+                     "median_rel_err": float(np.median(e)),
+                     "p95_rel_err": float(np.quantile(e, 0.95))})
+
+    for k, shape in enumerate(domain.SHAPES):
+        if np.any(shape_idx == k):
+            row("shape", shape, shape, shape_idx == k)
+    for j, name in enumerate(domain.CONTINUOUS):
+        edges = np.geomspace(*bounds[name], n_bins + 1)
+        b = np.clip(np.searchsorted(edges, cont[:, j], side="right") - 1, 0, n_bins - 1)
+        for i in range(n_bins):
+            if np.any(b == i):
+                row(name, float(edges[i]), float(edges[i + 1]), b == i)
+    return rows
+
+
 def limit_distances(y: np.ndarray, indicator: str, limit_m_s: float) -> np.ndarray:
     """Per scenario (rows of ``y``, the 184 outputs in m/s), the distance (m) beyond which
     the "max" component of ``indicator`` stays at or below ``limit_m_s``: the first
@@ -235,22 +269,26 @@ def evaluate(model_dir, data_dir, out_dir, *, baselines=("knn", "gp"),
     limits = limit_distance_table(
         y[te], preds, half_widths=None if mlp.half_width_ln is None
         else {"mlp": mlp.half_width_ln})
+    by_input = [r for name, p in preds.items() for r in error_by_input_table(
+        shape_idx[te], cont[te], relative_error(y[te], p), name, model.bounds)]
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    for fname, table in (("errors.csv", rows), ("limits.csv", limits)):
+    for fname, table in (("errors.csv", rows), ("limits.csv", limits),
+                         ("error_by_input.csv", by_input)):
         with (out / fname).open("w", newline="") as fh:
             w = csv.DictWriter(fh, fieldnames=list(table[0]))
             w.writeheader()
             w.writerows(table)
     doc = {"n_train": int(len(tr)), "n_test": int(len(te)), "soil": model.soil,
            "targets": {"median": TARGET_MEDIAN, "p95": TARGET_P95},
-           "summary": summary, "rows": rows, "limits": limits,
+           "summary": summary, "rows": rows, "limits": limits, "by_input": by_input,
            "limit_tolerance_m": LIMIT_TOLERANCE_M}
     (out / "errors.json").write_text(json.dumps(doc, indent=1) + "\n")
     if plots:
         _parity_plot(out / "parity.png", y[te], preds)
         _distance_plot(out / "error_vs_distance.png", rows)
         _limit_plot(out / "limit_distance.png", y[te], preds["mlp"])
+        _input_plot(out / "error_by_input.png", by_input, model.meta.get("vehicle"))
     if echo is not None:
         echo(f"test split: {len(te)} scenarios (trained on {len(tr)}); relative error "
              f"|pred/true - 1| over every indicator, component and distance:")
@@ -279,8 +317,16 @@ def evaluate(model_dir, data_dir, out_dir, *, baselines=("knn", "gp"),
                  + ("" if r["band_coverage"] is None else
                     f"; between the band's limit distances {100 * r['band_coverage']:5.1f} % "
                     f"(median width {r['band_width_median_m']:.2f} m)"))
-        echo(f"wrote {out / 'errors.csv'}, errors.json, limits.csv"
-             + (", parity.png, error_vs_distance.png, limit_distance.png" if plots else ""))
+        worst = max((r for r in by_input if r["model"] == "mlp"),
+                    key=lambda r: r["median_rel_err"])
+        where = (worst["lo"] if worst["input"] == "shape"
+                 else f"{worst['lo']:.3g}-{worst['hi']:.3g} ({worst['input']})")
+        echo(f"where the mlp is weakest (error_by_input.csv): {where}, median "
+             f"{100 * worst['median_rel_err']:.2f} %, p95 {100 * worst['p95_rel_err']:.1f} % "
+             f"over its {worst['n_scenarios']} scenarios")
+        echo(f"wrote {out / 'errors.csv'}, errors.json, limits.csv, error_by_input.csv"
+             + (", parity.png, error_vs_distance.png, limit_distance.png, error_by_input.png"
+                if plots else ""))
     return doc
 
 
@@ -367,6 +413,58 @@ def _limit_plot(path: Path, y_true, y_pred) -> None:
         ax.set_visible(False)
     fig.suptitle("Where the limit is met, surrogate against full solver (test split; "
                  "25 m = not met within 24 m)", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+_INPUT_LABELS = {"height_m": ("hump height [mm]", 1e3), "length_m": ("hump length [m]", 1.0),
+                 "speed_m_s": ("speed [km/h]", 3.6), "tyre_factor": ("tyre stiffness factor",
+                                                                    1.0)}
+
+
+def _input_plot(path: Path, by_input, vehicle: str | None) -> None:
+    """The ensemble's median and p95 error per bin of each input (one panel each) and per
+    shape; the vehicle's wheelbase marked on the length axis."""
+    plt = _plt()
+    rows = [r for r in by_input if r["model"] == "mlp"]
+    fig, axes = plt.subplots(1, len(domain.CONTINUOUS) + 1, figsize=(15, 3.8), sharey=True)
+    for ax, name in zip(axes, domain.CONTINUOUS, strict=False):
+        label, scale = _INPUT_LABELS[name]
+        rr = [r for r in rows if r["input"] == name]
+        mid = [scale * np.sqrt(r["lo"] * r["hi"]) for r in rr]
+        ax.plot(mid, [100 * r["median_rel_err"] for r in rr], "o-", label="median")
+        ax.plot(mid, [100 * r["p95_rel_err"] for r in rr], "s--", label="p95")
+        ax.set_xlabel(label)
+        ax.grid(alpha=0.3, which="both")
+        if name == "length_m" and vehicle:
+            from highfi.vehicle import PRESETS
+
+            if vehicle in PRESETS:
+                ax.axvline(PRESETS[vehicle].wheelbase_m, color="k", lw=0.7, ls=":",
+                           label=f"wheelbase ({vehicle})")
+    ax = axes[-1]
+    rr = [r for r in rows if r["input"] == "shape"]
+    pos = np.arange(len(rr))
+    ax.bar(pos - 0.2, [100 * r["median_rel_err"] for r in rr], 0.4, label="median")
+    ax.bar(pos + 0.2, [100 * r["p95_rel_err"] for r in rr], 0.4, label="p95")
+    ax.set_xticks(pos, [r["lo"] for r in rr], fontsize=8)
+    from matplotlib.ticker import FormatStrFormatter
+
+    for a in axes:
+        a.set_yscale("log")
+        a.set_yticks([0.5, 1, 1.5, 2, 3, 5, 10, 20, 30, 50, 100])
+        a.yaxis.set_major_formatter(FormatStrFormatter("%g"))
+        a.yaxis.set_minor_formatter(FormatStrFormatter(""))
+        a.axhline(100 * TARGET_MEDIAN, color="k", lw=0.6)
+        a.axhline(100 * TARGET_P95, color="k", lw=0.6, ls="--")
+    lo = min(100 * r["median_rel_err"] for r in rows)
+    hi = max(100 * r["p95_rel_err"] for r in rows)
+    axes[0].set_ylim(0.8 * min(lo, 100 * TARGET_MEDIAN), 1.25 * max(hi, 100 * TARGET_P95))
+    axes[0].set_ylabel("relative error, test split [%]")
+    axes[1].legend(fontsize=7)
+    fig.suptitle("Where in the domain the surrogate errs (all indicators, components and "
+                 "distances pooled per bin)", fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -359,6 +359,40 @@ def test_limit_distance_table_against_a_power_law():
 
 # ------------------------------------------------------------------- calibrated interval
 
+def test_error_by_input_finds_where_the_error_is():
+    from surrogate.evaluate import error_by_input_table
+
+    rng = np.random.default_rng(3)
+    n = 4000
+    shape_idx = rng.integers(0, 3, n)
+    lo = np.log([domain.BOUNDS[k][0] for k in domain.CONTINUOUS])
+    hi = np.log([domain.BOUNDS[k][1] for k in domain.CONTINUOUS])
+    cont = np.exp(lo + (hi - lo) * rng.random((n, 4)))
+    # 1 % everywhere, 10 % for lengths of 4-6 m and for the Watts shape, in every cell
+    bad = (cont[:, 1] > 4.0) & (cont[:, 1] < 6.0)
+    err = np.where((bad | (shape_idx == 2))[:, None], 0.10, 0.01) * np.ones((1, 184))
+    rows = error_by_input_table(shape_idx, cont, err, "m", domain.BOUNDS)
+    by = {(r["input"], r["lo"]): r for r in rows}
+    assert [by["shape", s]["median_rel_err"] for s in domain.SHAPES] == [0.01, 0.01, 0.10]
+    length = [r for r in rows if r["input"] == "length_m"]
+    edges = np.geomspace(1.0, 8.0, 9)
+    assert [r["lo"] for r in length] == pytest.approx(edges[:-1])
+    assert sum(r["n_scenarios"] for r in length) == n
+    for r in length:
+        inside = (cont[:, 1] >= r["lo"]) & (cont[:, 1] < r["hi"])
+        expect = err[inside, 0]
+        assert r["n_scenarios"] == inside.sum()
+        assert r["median_rel_err"] == pytest.approx(np.median(expect))
+        assert r["p95_rel_err"] == pytest.approx(np.quantile(expect, 0.95))
+    # the bins 3.67-4.76 and 4.76-6.17 m lie two thirds and nine tenths inside 4-6 m, and a
+    # third of the rest is Watts: their median is the bad value, the others' the good one
+    bad_bins = [r["lo"] for r in length if r["median_rel_err"] == 0.10]
+    assert bad_bins == pytest.approx(edges[5:7])
+    assert {r["median_rel_err"] for r in length} == {0.01, 0.10}
+    # the speed does not matter: every speed bin has the same median (Watts third -> 1 %)
+    assert {r["median_rel_err"] for r in rows if r["input"] == "speed_m_s"} == {0.01}
+
+
 def test_conformal_factor_is_the_order_statistic_and_covers():
     from surrogate.metrics import conformal_factor, interval_coverage
 

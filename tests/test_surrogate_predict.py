@@ -18,7 +18,7 @@ import torch
 from highfi.errors import InputError
 from highfi.road import Hump
 from highfi.scenario import DISTANCES_M, Scenario
-from surrogate import load_model
+from surrogate import domain, load_model
 from surrogate import retrain as rt
 from surrogate.cli import main
 from surrogate.dataset import design, generate
@@ -202,12 +202,21 @@ def test_cli_dataset_train_evaluate(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "mlp:" in out and "knn:" in out and "gp:" in out
     assert {p.name for p in e.iterdir()} == {"errors.csv", "errors.json", "limits.csv",
-                                             "parity.png", "error_vs_distance.png",
-                                             "limit_distance.png"}
+                                             "error_by_input.csv", "parity.png",
+                                             "error_vs_distance.png", "limit_distance.png",
+                                             "error_by_input.png"}
+    assert "where the mlp is weakest" in out
     doc = json.loads((e / "errors.json").read_text())
     assert len(doc["rows"]) == 3 * 184 and set(doc["summary"]) == {"mlp", "knn", "gp"}
     assert len(doc["limits"]) == 3 * 6 and "DIN 4150-2 residential night A_u" in out
     assert (e / "parity.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # per model and input, the non-empty bins hold every test scenario once
+    for model in ("mlp", "knn", "gp"):
+        for name in ("shape", *domain.CONTINUOUS):
+            rows = [r for r in doc["by_input"] if r["model"] == model and r["input"] == name]
+            assert 0 < len(rows) <= (3 if name == "shape" else 8)
+            assert min(r["n_scenarios"] for r in rows) >= 1
+            assert sum(r["n_scenarios"] for r in rows) == doc["n_test"]
     assert main(["train", "--data", str(tmp_path / "nothing"), "--out", str(m)]) == 2
     with pytest.raises(SystemExit) as exc:  # argparse's own errors: status 2
         main(["train", "--data", str(d), "--out", str(m), "--hidden", "0"])
