@@ -31,14 +31,14 @@ of metadata next to 37-76 KB of numbers), so when a run of ``pack_shards`` conse
 full shards is finished they are copied into one pack file, the pack is entered in the
 manifest, and only then are the shards deleted (each step atomic: a kill between two of
 them leaves either the shards or the pack in the manifest, and the next run completes the
-step). The outputs
-are stored as float32 (7 significant digits, far below the 0.1 % smoothness of the
-targets) with Parquet's byte-stream-split encoding: about 0.7 KB per scenario in a pack,
-against 2.7 KB in the float64 shards of format version 1. ``load_dataset`` rounds the
-outputs of a version-1 shard to float32 once its set is version 2, so a set reads the same
-whether a shard is loose, packed, or was written before the format changed. A version-1 set
-is upgraded in place by re-running its ``generate`` call (the numbers change by at most
-2^-24 = 6e-8 relative, so a model trained on the version-1 set sees another dataset hash).
+step). The outputs are stored as float32 (7 significant digits, far below the 0.1 %
+smoothness of the targets) with Parquet's byte-stream-split encoding: about 0.7 KB per
+scenario in a pack, against 2.7 KB in the float64 shards of format version 1.
+``load_dataset`` rounds the outputs of a version-1 shard to float32 once its set is
+version 2, so a set reads the same whether a shard is loose, packed, or was written before
+the format changed. A version-1 set is upgraded in place by re-running its ``generate``
+call (the numbers change by at most 2^-24 = 6e-8 relative, so a model trained on the
+version-1 set sees another dataset hash).
 
 A scenario whose run raises does not stop the generation: it is recorded with its
 message (column ``error`` of its shard), left out of the set with a warning, and its shard

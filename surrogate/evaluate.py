@@ -145,25 +145,27 @@ def error_by_input_table(shape_idx: np.ndarray, cont: np.ndarray, err: np.ndarra
     """Median and 95th percentile of the relative errors ``err`` (n scenarios, 184), all
     cells of a scenario pooled, per shape and per bin of each continuous input. The bins
     are equal in the logarithm over ``bounds`` (the design is log-uniform, so they hold
-    about equal numbers of scenarios). Empty bins are left out."""
+    about equal numbers of scenarios). Empty bins are left out. ``bin`` names the bin
+    ("watts", "4.76-6.17"); ``lo`` and ``hi`` are its SI edges (None for a shape)."""
     rows = []
 
-    def row(name, lo, hi, sel):
+    def row(name, label, lo, hi, sel):
         e = err[sel]
-        rows.append({"model": model_name, "input": name, "lo": lo, "hi": hi,
+        rows.append({"model": model_name, "input": name, "bin": label, "lo": lo, "hi": hi,
                      "n_scenarios": int(sel.sum()),
                      "median_rel_err": float(np.median(e)),
                      "p95_rel_err": float(np.quantile(e, 0.95))})
 
     for k, shape in enumerate(domain.SHAPES):
         if np.any(shape_idx == k):
-            row("shape", shape, shape, shape_idx == k)
+            row("shape", shape, None, None, shape_idx == k)
     for j, name in enumerate(domain.CONTINUOUS):
         edges = np.geomspace(*bounds[name], n_bins + 1)
         b = np.clip(np.searchsorted(edges, cont[:, j], side="right") - 1, 0, n_bins - 1)
         for i in range(n_bins):
             if np.any(b == i):
-                row(name, float(edges[i]), float(edges[i + 1]), b == i)
+                row(name, f"{edges[i]:.3g}-{edges[i + 1]:.3g}", float(edges[i]),
+                    float(edges[i + 1]), b == i)
     return rows
 
 
@@ -319,9 +321,8 @@ def evaluate(model_dir, data_dir, out_dir, *, baselines=("knn", "gp"),
                     f"(median width {r['band_width_median_m']:.2f} m)"))
         worst = max((r for r in by_input if r["model"] == "mlp"),
                     key=lambda r: r["median_rel_err"])
-        where = (worst["lo"] if worst["input"] == "shape"
-                 else f"{worst['lo']:.3g}-{worst['hi']:.3g} ({worst['input']})")
-        echo(f"where the mlp is weakest (error_by_input.csv): {where}, median "
+        echo(f"where the mlp is weakest (error_by_input.csv): {worst['input']} "
+             f"{worst['bin']}, median "
              f"{100 * worst['median_rel_err']:.2f} %, p95 {100 * worst['p95_rel_err']:.1f} % "
              f"over its {worst['n_scenarios']} scenarios")
         echo(f"wrote {out / 'errors.csv'}, errors.json, limits.csv, error_by_input.csv"
@@ -448,7 +449,7 @@ def _input_plot(path: Path, by_input, vehicle: str | None) -> None:
     pos = np.arange(len(rr))
     ax.bar(pos - 0.2, [100 * r["median_rel_err"] for r in rr], 0.4, label="median")
     ax.bar(pos + 0.2, [100 * r["p95_rel_err"] for r in rr], 0.4, label="p95")
-    ax.set_xticks(pos, [r["lo"] for r in rr], fontsize=8)
+    ax.set_xticks(pos, [r["bin"] for r in rr], fontsize=8)
     from matplotlib.ticker import FormatStrFormatter
 
     for a in axes:

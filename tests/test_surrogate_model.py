@@ -372,11 +372,12 @@ def test_error_by_input_finds_where_the_error_is():
     bad = (cont[:, 1] > 4.0) & (cont[:, 1] < 6.0)
     err = np.where((bad | (shape_idx == 2))[:, None], 0.10, 0.01) * np.ones((1, 184))
     rows = error_by_input_table(shape_idx, cont, err, "m", domain.BOUNDS)
-    by = {(r["input"], r["lo"]): r for r in rows}
+    by = {(r["input"], r["bin"]): r for r in rows}
     assert [by["shape", s]["median_rel_err"] for s in domain.SHAPES] == [0.01, 0.01, 0.10]
     length = [r for r in rows if r["input"] == "length_m"]
     edges = np.geomspace(1.0, 8.0, 9)
     assert [r["lo"] for r in length] == pytest.approx(edges[:-1])
+    assert length[6]["bin"] == "4.76-6.17" and by["shape", "watts"]["lo"] is None
     assert sum(r["n_scenarios"] for r in length) == n
     for r in length:
         inside = (cont[:, 1] >= r["lo"]) & (cont[:, 1] < r["hi"])
