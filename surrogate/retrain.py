@@ -20,7 +20,9 @@ The parameters of a run (soil file hash, n, seed, training configuration) are ke
 ``<work>/retrain.json``. Resuming with other training settings only (``--hidden``,
 ``--loss``, ...) runs the stages train, evaluate and register again and keeps the Green's
 functions and the training set; any other difference is refused (use ``--restart`` or
-another ``--work`` directory).
+another ``--work`` directory). A finished model whose training set has changed since
+(``surrogate dataset`` re-run on ``<work>/dataset``, which upgrades an older format) is
+trained, evaluated and registered again.
 """
 
 from __future__ import annotations
@@ -214,6 +216,19 @@ def _file_sha256(path: Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
+def _model_is_stale(ctx: RetrainContext) -> bool:
+    """The trained model in the work directory was trained on other numbers than its
+    training set now holds (the set was upgraded or redone with ``surrogate dataset``), or
+    it is gone."""
+    from surrogate.dataset import dataset_hash, load_dataset
+
+    try:
+        meta = json.loads((ctx.model_dir / "meta.json").read_text(encoding="utf-8"))
+        return meta["dataset"]["hash"] != dataset_hash(load_dataset(ctx.dataset_dir))
+    except (OSError, ValueError, KeyError, TypeError):
+        return True
+
+
 def marker_path(work: Path, stage: str) -> Path:
     return work / "stages" / f"{stage}.done"
 
@@ -267,6 +282,11 @@ def retrain(soil_file: str | Path, *, work: str | Path | None = None, n: int = 4
     module = sys.modules[__name__]
     for i, stage in enumerate(STAGES, start=1):
         marker = marker_path(work, stage)
+        if stage == "train" and marker.exists() and _model_is_stale(ctx):
+            echo("the training set changed since the model was trained (dataset hash): the "
+                 f"stages {', '.join(TRAINING_STAGES)} run again")
+            for again in TRAINING_STAGES:
+                marker_path(work, again).unlink(missing_ok=True)
         if stage != "soil" and marker.exists():
             echo(f"[{i}/{len(STAGES)}] {stage}: done before, skipped")
             continue

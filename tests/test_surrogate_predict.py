@@ -21,7 +21,7 @@ from highfi.scenario import DISTANCES_M, Scenario
 from surrogate import domain, load_model
 from surrogate import retrain as rt
 from surrogate.cli import main
-from surrogate.dataset import design, generate
+from surrogate.dataset import dataset_hash, design, generate, load_dataset
 from surrogate.model import save_checkpoint
 from surrogate.toy import ToyRunner
 from surrogate.train import TrainConfig, train_dir
@@ -284,6 +284,22 @@ def test_retrain_stages_resume_and_register(tmp_path, monkeypatch):
     assert calls == ["example-site"]
     assert load_model("example-site").meta["train_config"]["loss"] == "mse"
     assert json.loads((work / "retrain.json").read_text())["train_config"]["loss"] == "mse"
+    # a finished run, resumed, trains nothing while its training set is unchanged ...
+    log = []
+    rt.retrain(SITE, **(kw | {"config": other, "echo": log.append}))
+    assert any("train: done before, skipped" in s for s in log), log
+    # ... and trains again when the set no longer holds what the model was trained on
+    meta_path = work / "model" / "meta.json"
+    meta = json.loads(meta_path.read_text())
+    meta["dataset"]["hash"] = "0" * 64
+    meta_path.write_text(json.dumps(meta))
+    log = []
+    rt.retrain(SITE, **(kw | {"config": other, "echo": log.append}))
+    assert any("the training set changed since the model was trained" in s for s in log), log
+    assert not any("train: done before" in s for s in log)
+    assert any("dataset: done before, skipped" in s for s in log)
+    assert load_model("example-site").meta["dataset"]["hash"] == dataset_hash(
+        load_dataset(work / "dataset"))
     # a bad soil file fails before anything is written
     bad = tmp_path / "bad.toml"
     bad.write_text('id = "x"\nname = "x"\n[[layer]]\nyoungs_modulus_pa = -1\n')
