@@ -26,12 +26,11 @@ def storage(path: Path) -> dict:
     packs = m.get("packs", [])
     pack_rows = sum(p["stop"] - p["start"] for p in packs)
     pack_bytes = sum((path / p["file"]).stat().st_size for p in packs)
-    listed = {p["file"] for p in packs}
     loose = list(path.glob("shard-*.parquet"))
     loose_bytes = sum(f.stat().st_size for f in loose)
     total = sum(f.stat().st_size for f in path.iterdir() if f.is_file())
     return {"format_version": m.get("format_version"), "n_design": m["design"]["n"],
-            "packs": len(listed), "pack_rows": pack_rows, "pack_bytes": pack_bytes,
+            "packs": len(packs), "pack_rows": pack_rows, "pack_bytes": pack_bytes,
             "loose_shards": len(loose), "loose_bytes": loose_bytes, "total_bytes": total}
 
 
@@ -42,8 +41,8 @@ def main(argv=None) -> None:
     a = ap.parse_args(argv)
     for path in a.datasets:
         s = storage(path)
-        n = len(load_dataset(path))
-        t = median_time(lambda p=path: load_dataset(p), a.repeat)
+        n = len(load_dataset(path))  # the untimed first call: files into the page cache
+        t = median_time(lambda p=path: load_dataset(p), a.repeat, warmup=False)
         loose_rows = n - s["pack_rows"]
         print(f"{path}: format {s['format_version']}, {n:,} scenarios (design n = "
               f"{s['n_design']:,})")

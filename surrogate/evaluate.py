@@ -256,13 +256,16 @@ def evaluate(model_dir, data_dir, out_dir, *, baselines=("knn", "gp"),
         preds[name] = np.exp(f(x[te]))
     rows = []
     summary = {}
+    by_input = []
     for name, p in preds.items():
+        err = relative_error(y[te], p)
         r = error_table(y[te], p, name)
         rows += r
+        by_input += error_by_input_table(shape_idx[te], cont[te], err, name, model.bounds)
         worst_med = max(q["median_rel_err"] for q in r)
         worst_p95 = max(q["p95_rel_err"] for q in r)
         summary[name] = {"worst_median": worst_med, "worst_p95": worst_p95,
-                         "overall_median": float(np.median(relative_error(y[te], p))),
+                         "overall_median": float(np.median(err)),
                          "meets_target": bool(worst_med <= TARGET_MEDIAN
                                               and worst_p95 <= TARGET_P95)}
     summary["mlp"]["interval"] = {"level": model.interval_level} | (
@@ -271,8 +274,6 @@ def evaluate(model_dir, data_dir, out_dir, *, baselines=("knn", "gp"),
     limits = limit_distance_table(
         y[te], preds, half_widths=None if mlp.half_width_ln is None
         else {"mlp": mlp.half_width_ln})
-    by_input = [r for name, p in preds.items() for r in error_by_input_table(
-        shape_idx[te], cont[te], relative_error(y[te], p), name, model.bounds)]
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     for fname, table in (("errors.csv", rows), ("limits.csv", limits),
