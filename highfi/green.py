@@ -256,14 +256,27 @@ def superpose(gf: GreenFunction, x_m: np.ndarray, force_n: np.ndarray,
     ``x_m``, ``force_n``: (n_axles, nt) positions (m) and forces (N, both wheels, >= 0),
     already tapered (:func:`tapered_axle_forces`). ``f_cut_hz``: if given, the convolution
     is done for the frequencies below it only (the result is band-limited to f_cut; the
-    pipeline low-passes at f_max < f_cut anyway), which is several times faster."""
+    pipeline low-passes at f_max < f_cut anyway), which is several times faster.
+
+    The band limit is applied only to a record whose loads have ended (every nodal force
+    zero at the last sample); otherwise the whole band is convolved. A record that ends
+    with loads on the path (a slow crossing: the record stops ``TAIL_S`` after the rear
+    axle left the hump, with the vehicle still on the path) is a force history cut off
+    abruptly. The exact convolution is causal, so the cut does not reach the samples before
+    it; a band limit by truncating the spectrum is not, and its ringing from the cut runs
+    back into the end of the record (measured: 17 times the true peak x velocity at 3 m,
+    half-sine 143 mm x 5.9 m at 10.6 km/h, and the PPV then depended on whether the
+    decimation kept the last sample)."""
     force_n = np.atleast_2d(np.asarray(force_n, dtype=float))
     nt = force_n.shape[1]
     f = path_nodal_forces(gf.path_x_m, x_m, force_n)
     active = np.flatnonzero(np.any(f != 0, axis=1))
     n_fft = sfft.next_fast_len(nt + gf.velocity.shape[-1] - 1, real=True)
     n_all = n_fft // 2 + 1
-    n_freq = n_all if f_cut_hz is None else min(n_all, int(f_cut_hz * n_fft * gf.dt_s) + 2)
+    if f_cut_hz is None or np.any(f[:, -1] != 0):
+        n_freq = n_all
+    else:
+        n_freq = min(n_all, int(f_cut_hz * n_fft * gf.dt_s) + 2)
     spec = gf.kernel_spectrum(n_fft, n_freq)
     f_hat = sfft.rfft(f[active], n=n_fft, axis=-1)[:, :n_freq]
     # sum over path nodes, frequency by frequency: (cd, j, w) x (j, w) -> (cd, w)

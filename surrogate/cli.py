@@ -103,8 +103,15 @@ def cmd_dataset(args) -> int:
 
     out = generate(args.out, soil=args.soil, n=args.n, seed=args.seed, jobs=args.jobs,
                    backend=args.backend, scheduler=args.scheduler, runner=_runner(args.runner),
-                   progress=not args.quiet, shard_size=args.shard_size, method=args.method)
-    print(f"wrote {len(load_dataset(out))} scenarios to {out}", file=sys.stderr)
+                   progress=not args.quiet, shard_size=args.shard_size, method=args.method,
+                   reuse=args.reuse)
+    df = load_dataset(out)
+    print(f"wrote {len(df)} scenarios to {out}", file=sys.stderr)
+    reused = df.attrs["manifest"].get("reused")
+    if args.reuse is not None and reused:
+        print(f"copied {reused['n_copied']} rows of {reused['from']} (code version "
+              f"{reused['from_code_version']}), ran {reused['n_run_again']} again: "
+              f"{reused['rule']}", file=sys.stderr)
     return 0
 
 
@@ -209,6 +216,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--shard-size", type=int, default=50, help="scenarios per shard (50)")
     p.add_argument("--method", choices=("sobol", "lhs"), default="sobol",
                    help="design of experiments (sobol)")
+    p.add_argument("--reuse", type=Path, default=None, metavar="OLD_DIR",
+                   help="a set of the same design made by an older code version: copy its "
+                        "rows that the code changes since have not touched, run the others")
     _add_generation(p)
     p.set_defaults(func=cmd_dataset)
 

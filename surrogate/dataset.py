@@ -40,6 +40,15 @@ the format changed. A version-1 set is upgraded in place by re-running its ``gen
 call (the numbers change by at most 2^-24 = 6e-8 relative, so a model trained on the
 version-1 set sees another dataset hash).
 
+A set made by an older code version can seed one of the current version
+(``generate(..., reuse=OLD_DIR)``, ``surrogate dataset --reuse OLD_DIR``): the scenarios
+whose result a code change since then may have changed (:func:`changed_since`, a rule per
+older version) are run, every other row is copied. Before anything is written, a few of
+the rows to be copied are run again and must equal the stored ones bit for bit, so a rule
+that misses a change stops the run instead of spreading old numbers. The set written is
+an ordinary set of the current version (its manifest says what was reused in
+``reused``); resuming or growing it needs no ``reuse``.
+
 A scenario whose run raises does not stop the generation: it is recorded with its
 message (column ``error`` of its shard), left out of the set with a warning, and its shard
 is redone by the next run of the same command (so a fixed solver bug heals on resume).
@@ -202,14 +211,16 @@ def _result_row(result: Result, scenario_index: int) -> np.ndarray:
     return np.concatenate(parts)
 
 
-def run_shard(runner, scenarios: list[Scenario], start: int) -> tuple[np.ndarray, list[str]]:
+def run_shard(runner, scenarios: list[Scenario], start: int, indices=None
+              ) -> tuple[np.ndarray, list[str]]:
     """Worker task: the (len(scenarios), 184) outputs of one shard and one error message per
     scenario ("" if it ran). A scenario whose run raises gets NaN outputs and its message,
-    so one failure does not stop a long generation (the shard is redone on resume)."""
+    so one failure does not stop a long generation (the shard is redone on resume).
+    ``indices``: the scenario index of each scenario (default start, start + 1, ...)."""
     rows, errors = [], []
     for i, s in enumerate(scenarios):
         try:
-            rows.append(_result_row(runner(s), start + i))
+            rows.append(_result_row(runner(s), start + i if indices is None else indices[i]))
             errors.append("")
         except Exception as exc:  # noqa: BLE001 - recorded, reported, retried on resume
             rows.append(np.full(domain.N_OUTPUTS, np.nan))
@@ -360,7 +371,7 @@ def _manifest(*, soil_id, vehicle, green_hash, n, seed, method, bounds, shard_si
     }
 
 
-_VOLATILE = ("created_utc", "complete", "n_failed_last_run", "packs")
+_VOLATILE = ("created_utc", "complete", "n_failed_last_run", "packs", "reused")
 _FORMAT_KEYS = ("format_version", "output_dtype")  # a readable older version is upgraded
 
 
@@ -413,6 +424,8 @@ def generate(
     green_hash: str | Callable[[], str | None] | None = None,
     vehicle: str = domain.DEFAULT_VEHICLE,
     pack_shards: int = DEFAULT_PACK_SHARDS,
+    reuse: str | Path | None = None,
+    changed: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
 ) -> Path:
     """Generate (or resume) a training set in ``out_dir``; return ``out_dir``.
 
@@ -427,6 +440,10 @@ def generate(
         :func:`default_green_hash` (of ``data/green/<soil id>/green.npz``)
     pack_shards : finished full shards copied into one pack file (0 or 1: never pack); the
         layout only, a set reads the same packed or not
+    reuse : another set of the same design (any size) made by an older code version: its
+        rows are copied except for the scenarios the code changes since may have changed
+    changed : ``changed(shape_idx, cont) -> bool mask`` of those scenarios; default the
+        rule of :func:`changed_since` for the reused set's code version
 
     Raises :class:`InputError` if ``out_dir`` holds a different dataset (other design,
     soil, Green's functions, code version or runner): a set never mixes two of them. A
@@ -452,6 +469,11 @@ def generate(
     manifest = _manifest(soil_id=soil_id, vehicle=vehicle, green_hash=green_hash, n=n,
                          seed=seed, method=method, bounds=bounds, shard_size=shard_size,
                          runner=runner, shape_idx=shape_idx, cont=cont)
+    reuse_rows: dict[int, np.ndarray] = {}
+    reused_doc = None
+    if reuse is not None:  # checked (and its premise tested) before anything is written
+        reuse_rows, reused_doc = _reusable_rows(Path(reuse), out, manifest, shape_idx, cont,
+                                                runner, changed)
     out.mkdir(parents=True, exist_ok=True)
     mpath = out / MANIFEST
     if mpath.exists():
@@ -469,8 +491,12 @@ def generate(
                              "use another directory")
         manifest["created_utc"] = old.get("created_utc")
         manifest["packs"] = _kept_packs(out, old.get("packs", []), manifest["shards"])
+        if reused_doc is None and old.get("reused"):
+            reused_doc = old["reused"]
     else:
         manifest["created_utc"] = datetime.now(UTC).isoformat(timespec="seconds")
+    if reused_doc is not None:
+        manifest["reused"] = reused_doc
     manifest["complete"] = False
     write_json(mpath, manifest)
     for tmp in [*out.glob(".shard-*.tmp"), *out.glob(".pack-*.tmp")]:  # interrupted writes
@@ -488,9 +514,22 @@ def generate(
     bar, report = _progress(progress, n, done_rows)
     failed: list[tuple[int, str]] = []
     try:
-        tasks = [(k, a, b, scenarios_from_arrays(shape_idx[a:b], cont[a:b], soil=soil_id,
-                                                 vehicle=vehicle)) for k, a, b in todo]
-        for k, a, b, (outputs, errors) in _run_tasks(runner, tasks, jobs, backend, scheduler):
+        tasks = []
+        for k, a, b in todo:
+            ix = np.array([i for i in range(a, b) if i not in reuse_rows], dtype=np.int64)
+            if ix.size:
+                tasks.append((k, a, b, ix, scenarios_from_arrays(
+                    shape_idx[ix], cont[ix], soil=soil_id, vehicle=vehicle)))
+            else:  # every row copied: written here, nothing to run
+                outputs, errors = _with_reused(a, b, ix, np.empty((0, domain.N_OUTPUTS)), [],
+                                               reuse_rows)
+                _write_shard(out / shard_name(k),
+                             _shard_table(a, shape_idx[a:b], cont[a:b], outputs, errors))
+                done_rows += b - a
+                report(b - a, done_rows)
+        for k, a, b, ix, (run_out, run_err) in _run_tasks(runner, tasks, jobs, backend,
+                                                          scheduler):
+            outputs, errors = _with_reused(a, b, ix, run_out, run_err, reuse_rows)
             _write_shard(out / shard_name(k),
                          _shard_table(a, shape_idx[a:b], cont[a:b], outputs, errors))
             failed += [(a + i, e) for i, e in enumerate(errors) if e]
@@ -583,17 +622,18 @@ def _progress(progress, total: int, initial: int):
 
 
 def _run_tasks(runner, tasks, jobs: int, backend: str, scheduler) -> Iterable:
-    """Yield (k, start, stop, outputs) as shards finish (in any order)."""
+    """Yield (k, start, stop, indices, outputs) as shards finish (in any order); a task is
+    (k, start, stop, indices, scenarios): the scenarios of shard k still to run."""
     if not tasks:
         return
     if backend == "loky" and jobs == 1:
-        for k, a, b, sc in tasks:
-            yield k, a, b, run_shard(runner, sc, a)
+        for k, a, b, ix, sc in tasks:
+            yield k, a, b, ix, run_shard(runner, sc, a, ix)
         return
     from joblib import Parallel, delayed, parallel_config
 
     def calls():
-        return (delayed(_task)(runner, k, a, b, sc) for k, a, b, sc in tasks)
+        return (delayed(_task)(runner, k, a, b, ix, sc) for k, a, b, ix, sc in tasks)
 
     if backend == "loky":
         with parallel_config(backend="loky", n_jobs=jobs):
@@ -603,8 +643,116 @@ def _run_tasks(runner, tasks, jobs: int, backend: str, scheduler) -> Iterable:
         yield from Parallel(n_jobs=-1, return_as="generator_unordered")(calls())
 
 
-def _task(runner, k, a, b, scenarios):
-    return k, a, b, run_shard(runner, scenarios, a)
+def _task(runner, k, a, b, ix, scenarios):
+    return k, a, b, ix, run_shard(runner, scenarios, a, ix)
+
+
+def _with_reused(a: int, b: int, ix: np.ndarray, run_out: np.ndarray, run_err: list[str],
+                 reuse_rows: dict[int, np.ndarray]) -> tuple[np.ndarray, list[str]]:
+    """The whole shard [a, b): the rows run (at indices ``ix``) and the copied ones."""
+    outputs = np.empty((b - a, domain.N_OUTPUTS))
+    errors = [""] * (b - a)
+    for i in range(a, b):
+        if i in reuse_rows:
+            outputs[i - a] = reuse_rows[i]
+    for j, i in enumerate(ix):
+        outputs[i - a] = run_out[j]
+        errors[i - a] = run_err[j]
+    return outputs, errors
+
+
+# ------------------------------------------------------------------------- reuse
+
+def changed_since(code_version: str, runner=None, soil_id: str = "ducarne2017",
+                  vehicle: str = domain.DEFAULT_VEHICLE):
+    """(rule, description) for a set made by ``code_version``: ``rule(shape_idx, cont)``
+    is the bool mask of the scenarios whose result the code changes since then may have
+    changed; None if no rule is known (then the set cannot seed one of this version).
+
+    - the same version: nothing changed;
+    - 0.1.0 (full solver): a record that ends with an axle load still on the load path
+      (the slow crossings, :func:`highfi.pipeline.record_ends_on_path`) is convolved over
+      the whole band from 0.2.0; every other scenario runs the same code as before.
+    """
+    if code_version == highfi.__version__:
+        return (lambda shape_idx, cont: np.zeros(len(shape_idx), dtype=bool)), \
+            "the same code version: nothing changed"
+    if code_version == "0.1.0" and isinstance(runner, HighfiRunner):
+        from highfi.pipeline import get_green, record_ends_on_path
+
+        gf = get_green(runner.green if runner.green is not None else soil_id)
+
+        def rule(shape_idx, cont):
+            return np.array([record_ends_on_path(sc, gf) for sc in scenarios_from_arrays(
+                shape_idx, cont, soil=soil_id, vehicle=vehicle)], dtype=bool)
+
+        return rule, ("0.1.0 -> 0.2.0: the scenarios whose record ends with an axle load on "
+                      "the load path are run again (highfi.green.superpose convolves them "
+                      "over the whole band); the others run the same code")
+    return None
+
+
+N_REUSE_CHECKS = 4  # copied rows run again before a reuse starts, must equal bit for bit
+
+
+def _reusable_rows(src: Path, out: Path, manifest: dict, shape_idx, cont, runner, changed
+                   ) -> tuple[dict[int, np.ndarray], dict]:
+    """{scenario index: outputs} of the rows of set ``src`` to copy into the set of
+    ``manifest``, and the manifest's ``reused`` record. Checks that ``src`` is the same
+    design and dataset but for the code version, and runs ``N_REUSE_CHECKS`` of the rows
+    to copy again: they must come out bit for bit as stored (float32)."""
+    if src.resolve() == out.resolve():
+        raise InputError(f"reuse = {str(src)!r} is the output directory; the set to reuse "
+                         "must be another directory (a set is never rewritten in place)")
+    old = read_manifest(src)
+    diff = set(_same_dataset(old, manifest)) - {"code_version", "design", "shards",
+                                                 *_FORMAT_KEYS}
+    od, nd = old.get("design", {}), manifest["design"]
+    diff |= {f"design.{k}" for k in set(od) | set(nd)
+             if k not in ("n", "design_sha256") and od.get(k) != nd.get(k)}
+    if diff:
+        raise InputError(f"reuse = {str(src)!r} is another dataset (differs in: "
+                         f"{', '.join(sorted(diff))}); only a set of the same design, soil, "
+                         "Green's functions and runner can be reused")
+    if changed is None:
+        found = changed_since(str(old.get("code_version")), runner, manifest["soil"],
+                              manifest["vehicle"])
+        if found is None:
+            raise InputError(f"reuse = {str(src)!r} was made by code version "
+                             f"{old.get('code_version')!r} with runner {old.get('runner')!r};"
+                             f" no rule says which of its scenarios this version "
+                             f"({highfi.__version__}) changes: generate the set afresh")
+        changed, rule_text = found
+    else:
+        rule_text = "given by the caller (generate(changed=...))"
+    df = load_dataset(src)
+    idx = df["scenario_index"].to_numpy()
+    idx_ok = idx < len(shape_idx)
+    df, idx = df[idx_ok], idx[idx_ok]
+    s_old, c_old, y_old = arrays(df)
+    if not (np.array_equal(s_old, shape_idx[idx]) and np.array_equal(c_old, cont[idx])):
+        raise InputError(f"reuse = {str(src)!r}: its scenarios are not those of this design "
+                         "at the same indices")
+    mask = np.asarray(changed(s_old, c_old), dtype=bool)
+    keep = np.flatnonzero(~mask)
+    rows = {int(idx[j]): y_old[j] for j in keep}
+    picks = keep[np.linspace(0, len(keep) - 1, min(N_REUSE_CHECKS, len(keep))).astype(int)] \
+        if len(keep) else keep
+    for j in picks:
+        sc = scenarios_from_arrays(s_old[j:j + 1], c_old[j:j + 1], soil=manifest["soil"],
+                                   vehicle=manifest["vehicle"])[0]
+        now = _result_row(runner(sc), int(idx[j])).astype(OUTPUT_DTYPE)
+        if not np.array_equal(now, y_old[j].astype(OUTPUT_DTYPE)):
+            worst = float(np.max(np.abs(now / y_old[j] - 1)))
+            raise InputError(f"reuse = {str(src)!r}: scenario {int(idx[j])} was to be copied, "
+                             f"but this code's result differs from the stored one (by up to "
+                             f"{100 * worst:.3g} %): the rule ({rule_text}) misses a change;"
+                             " generate the set afresh")
+    doc = {"from": str(src), "from_code_version": old.get("code_version"),
+           "from_dataset_hash": dataset_hash(df), "rule": rule_text,
+           "n_copied": len(rows), "n_run_again": int(mask.sum()),
+           "checked_bit_for_bit": [int(idx[j]) for j in picks]}
+    return rows, doc
 
 
 @contextlib.contextmanager

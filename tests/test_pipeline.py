@@ -78,6 +78,43 @@ def test_green_equals_direct_for_vertical_and_max(test_green):
     assert direct.source == "highfi-direct"
 
 
+def test_green_equals_direct_when_the_record_ends_with_loads_on_the_path(test_green):
+    """A slow crossing whose record stops with the rear axle on the path (as every crossing
+    below about 21 km/h does on the production path, |x| <= 12 m): the band-limited
+    superposition of the pipeline against the direct FE run of the same cut-off loads.
+
+    Truncating the spectrum of a force history that stops abruptly rang back into the end
+    of the record: y and z PPV came out 27 and 8 times the direct run's here. The exact
+    convolution is causal and does not. Measured now: z 1.1 %, y 4.1 %, the same as the
+    whole 10 km/h record, which ends with the loads gone (the translation error of this
+    6 m path box grows at low speed: 0.4 % / 2.5 % at 30 km/h); x is not asserted, as in
+    the test above."""
+    from dataclasses import replace
+
+    from highfi import pipeline
+    from highfi.green import superpose, tapered_axle_forces
+
+    gf = test_green
+    loads = pipeline.scenario_loads(Scenario(Hump.default("half-sine"), 10 / 3.6), gf)
+    k = int(np.searchsorted(loads.x_m[1], 0.0))  # stop with the rear axle at x = 0
+    cut = replace(loads, t_s=loads.t_s[:k], x_m=loads.x_m[:, :k],
+                  force_n=loads.force_n[:, :k], q=loads.q[:, :k], road_m=loads.road_m[:, :k])
+    forces = tapered_axle_forces(cut.x_m, cut.force_n, gf.meta["spec"]["mesh"]["x_range_m"][1],
+                                 gf.taper_m)
+    assert forces[1, -1] > 0.5 * forces[1].max()  # the rear axle is on the path at the end
+
+    def indicators(v):
+        v = pipeline.postprocess(v, gf.dt_s, gf.f_max_hz)
+        return pipeline.indicators_from_velocity(*pipeline.decimated(v, gf.dt_s, gf.f_max_hz))
+
+    green = indicators(superpose(gf, cut.x_m, forces, pipeline.F_CUT_FACTOR * gf.f_max_hz))
+    direct = indicators(pipeline._direct_velocity(gf, cut, forces, None))
+    for comp, tol in (("z", 0.02), ("y", 0.05)):
+        for g, d in zip(green, direct, strict=True):  # PPV, then KB_F,max
+            rel = np.abs(g[comp] / d[comp] - 1)
+            assert rel.max() < tol, (comp, rel)
+
+
 def test_x_by_reciprocity_equals_direct():
     """With the x kernel from the reciprocal runs (one unit x force per receiver, z velocity
     along the wheel track) the superposition reproduces the direct run's x component too,
