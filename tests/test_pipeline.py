@@ -180,3 +180,33 @@ def test_cli_run_json_and_bad_input(data_env, tmp_path):
     nosoil = subprocess.run([sys.executable, "-m", "highfi.cli", "run", "--soil", "peat"],
                             capture_output=True, text=True, env=env, timeout=120)
     assert nosoil.returncode == 2 and "highfi green --soil peat" in nosoil.stderr
+
+
+def test_record_ends_on_path_from_the_timing_alone():
+    """The rule of the 0.1.0 -> 0.2.0 change (which scenarios a set of 0.1.0 must run
+    again): from the record's timing, against the nodal forces of the actual vehicle run on
+    the production path (|x| <= 12 m, 3 m taper), over speeds on both sides of where the
+    last axle leaves the path at the record's end (about 20.9 km/h)."""
+    from pathlib import Path
+
+    from highfi import pipeline
+    from highfi.green import load_green, path_nodal_forces, tapered_axle_forces
+    from surrogate.dataset import HighfiRunner, changed_since
+
+    path = Path(pipeline.__file__).resolve().parents[1] / "data/green/ducarne2017/green.npz"
+    gf = load_green(path)
+    half = gf.meta["spec"]["mesh"]["x_range_m"][1]
+    speeds_kmh = np.concatenate([np.linspace(10, 70, 13), np.linspace(20, 22, 9)])
+    expected, got = [], []
+    for kmh in speeds_kmh:
+        sc = Scenario(Hump("watts", 0.05, 2.0), kmh / 3.6, 1.0)
+        loads = pipeline.scenario_loads(sc, gf)
+        f = path_nodal_forces(gf.path_x_m, loads.x_m,
+                              tapered_axle_forces(loads.x_m, loads.force_n, half, gf.taper_m))
+        expected.append(bool(np.any(f[:, -1] != 0)))
+        got.append(pipeline.record_ends_on_path(sc, gf))
+    assert got == expected
+    assert 5 <= sum(got) <= len(got) - 5  # both kinds occur
+    rule, _ = changed_since("0.1.0", HighfiRunner(green=str(path)))
+    cont = np.array([[0.05, 2.0, kmh / 3.6, 1.0] for kmh in speeds_kmh])
+    assert rule(np.full(len(cont), 2), cont).tolist() == expected

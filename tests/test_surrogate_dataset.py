@@ -31,6 +31,7 @@ from surrogate.dataset import (
     design_array,
     generate,
     load_dataset,
+    read_manifest,
     shard_name,
 )
 from surrogate.toy import ToyRunner, toy_run
@@ -444,3 +445,83 @@ def test_dask_cluster_equals_local(tmp_path):
     df = load_dataset(out)
     pd.testing.assert_frame_equal(df, ref_df, check_exact=True)
     assert json.loads((out / MANIFEST).read_text())["complete"] is True
+
+
+# ------------------------------------------------------------------------------ reuse
+
+SLOW_M_S = 6.0  # the "code change" of the reuse tests touches the crossings below this
+
+
+class ChangedToyRunner(ToyRunner):
+    """The toy solver after a code change that doubles the indicators of the crossings
+    slower than SLOW_M_S and leaves the others bit for bit; counts its runs."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.calls = []
+
+    def __call__(self, scenario):
+        self.calls.append(scenario)
+        r = super().__call__(scenario)
+        if scenario.speed_m_s >= SLOW_M_S:
+            return r
+        return type(r)(r.scenario, r.distances_m, {k: 2 * v for k, v in r.ppv_m_s.items()},
+                       {k: 2 * v for k, v in r.kbf_max_m_s.items()}, r.source)
+
+
+def _slow(shape_idx, cont):
+    return cont[:, 2] < SLOW_M_S
+
+
+def _old_set(path, monkeypatch, n=120):
+    monkeypatch.setattr(highfi, "__version__", "0.0.1")
+    generate(path, n=n, seed=5, runner=ToyRunner(), progress=False, shard_size=20)
+    monkeypatch.undo()
+    return path
+
+
+def test_reuse_runs_the_changed_scenarios_only_and_equals_a_fresh_set(tmp_path, monkeypatch):
+    from surrogate.dataset import N_REUSE_CHECKS
+
+    old = _old_set(tmp_path / "old", monkeypatch)
+    runner = ChangedToyRunner()
+    # the new set is also longer than the old one: the 40 new scenarios are run as well
+    new = generate(tmp_path / "new", n=160, seed=5, runner=runner, progress=False,
+                   shard_size=20, reuse=old, changed=_slow)
+    fresh = generate(tmp_path / "fresh", n=160, seed=5, runner=ChangedToyRunner(),
+                     progress=False, shard_size=20)
+    a, b = load_dataset(new), load_dataset(fresh)
+    assert dataset_hash(a) == dataset_hash(b)
+    assert a.attrs["manifest"]["code_version"] == highfi.__version__
+    _, cont = design_array(160, seed=5)
+    n_slow_old = int(np.sum(cont[:120, 2] < SLOW_M_S))
+    assert 20 < n_slow_old < 100  # the test means something: both kinds of rows occur
+    assert len(runner.calls) == N_REUSE_CHECKS + n_slow_old + 40
+    reused = a.attrs["manifest"]["reused"]
+    assert reused["from_code_version"] == "0.0.1"
+    assert reused["n_copied"] == 120 - n_slow_old and reused["n_run_again"] == n_slow_old
+    assert len(reused["checked_bit_for_bit"]) == N_REUSE_CHECKS
+    # a resumed or grown set needs no reuse, and keeps the record
+    generate(tmp_path / "new", n=180, seed=5, runner=ChangedToyRunner(), progress=False,
+             shard_size=20)
+    assert read_manifest(tmp_path / "new")["reused"] == reused
+
+
+def test_reuse_stops_when_its_rule_misses_a_change(tmp_path, monkeypatch):
+    old = _old_set(tmp_path / "old", monkeypatch)
+    with pytest.raises(InputError, match="scenario .* differs from the stored one.*misses"):
+        generate(tmp_path / "new", n=120, seed=5, runner=ChangedToyRunner(), progress=False,
+                 shard_size=20, reuse=old,
+                 changed=lambda s, c: np.zeros(len(s), dtype=bool))  # "nothing changed"
+    assert not (tmp_path / "new").exists()  # checked before anything was written
+
+
+def test_reuse_refuses_what_it_cannot_copy(tmp_path, monkeypatch):
+    old = _old_set(tmp_path / "old", monkeypatch)
+    kw = {"runner": ToyRunner(), "progress": False, "shard_size": 20}
+    with pytest.raises(InputError, match="is the output directory"):
+        generate(old, n=120, seed=5, reuse=old, changed=_slow, **kw)
+    with pytest.raises(InputError, match="another dataset.*design.seed"):
+        generate(tmp_path / "a", n=120, seed=6, reuse=old, changed=_slow, **kw)
+    with pytest.raises(InputError, match="code version '0.0.1'.*no rule"):
+        generate(tmp_path / "b", n=120, seed=5, reuse=old, **kw)  # toy runner: no rule
