@@ -14,7 +14,8 @@ Prints, for the registered model and its training set:
 3. with --learning-curve: the same ensemble retrained (defaults of ``surrogate train``)
    on 25 %, 50 % and 100 % of the training rows, validation and test split unchanged;
 4. with --smoothness: is there numerical noise in the training targets? 21-point sweeps of
-   speed (40-41 km/h) and length (3.00-3.05 m) through the full solver, and how far each
+   speed (40-41 km/h), length (3.00-3.05 m) and a slow crossing's speed (10.5-10.6 km/h,
+   half-sine 143 mm x 5.89 m, tyre x 3.88) through the full solver, and how far each
    of the 184 outputs departs from a cubic in the swept input (ln units): a noise floor
    would show there, and would bound what any surrogate can reach;
 5. (always) the app's fallback: with the app's default threshold on the ensemble spread
@@ -130,7 +131,11 @@ def main() -> None:
                 ("speed 40-41 km/h", np.linspace(40.0, 41.0, 21),
                  lambda u: Scenario(Hump("watts", 0.06, 3.0), u / 3.6, 2.0)),
                 ("length 3.00-3.05 m", np.linspace(3.0, 3.05, 21),
-                 lambda u: Scenario(Hump("watts", 0.06, u), 40 / 3.6, 2.0))):
+                 lambda u: Scenario(Hump("watts", 0.06, u), 40 / 3.6, 2.0)),
+                # a slow crossing, whose record ends with a load on the path (the case of
+                # the 0.1.0 defect, docs/ground.md section 10): half-sine 143 mm x 5.89 m
+                ("slow speed 10.5-10.6 km/h", np.linspace(10.5, 10.6, 21),
+                 lambda u: Scenario(Hump("half-sine", 0.143, 5.89), u / 3.6, 3.88))):
             logs = np.array([np.log(np.concatenate(
                 [np.concatenate([r.ppv_m_s[c] for c in domain.OUT_COMPONENTS]),
                  np.concatenate([r.kbf_max_m_s[c] for c in domain.OUT_COMPONENTS])]))
