@@ -389,16 +389,24 @@ def _design_sha256(shape_idx: np.ndarray, cont: np.ndarray) -> str:
                           + np.ascontiguousarray(cont, dtype="<f8").tobytes()).hexdigest()
 
 
+def _differences_but_size(old: dict, new: dict, also: tuple[str, ...] = ()) -> set[str]:
+    """Keys in which manifests ``old`` and ``new`` differ (``design.<key>`` for the design's
+    own), other than the design size (n, and so the design hash and the shard table) and
+    the keys ``also``."""
+    diff = set(_same_dataset(old, new)) - {"design", "shards", *also}
+    od, nd = old.get("design", {}), new["design"]
+    return diff | {f"design.{k}" for k in set(od) | set(nd)
+                   if k not in ("n", "design_sha256") and od.get(k) != nd.get(k)}
+
+
 def _is_extension(old: dict, new: dict, shape_idx: np.ndarray, cont: np.ndarray) -> bool:
     """``new`` is ``old`` with more scenarios of the same Sobol sequence: everything but
-    the design size (and so the design hash and the shard table) is equal, and the first
-    ``old`` n scenarios of the new design are exactly the old design (a scrambled Sobol
-    sequence is a prefix of its longer runs; a Latin hypercube is not)."""
-    if set(_same_dataset(old, new)) - {"design", "shards"}:
+    the design size is equal, and the first ``old`` n scenarios of the new design are
+    exactly the old design (a scrambled Sobol sequence is a prefix of its longer runs; a
+    Latin hypercube is not)."""
+    if _differences_but_size(old, new):
         return False
     od, nd = old.get("design", {}), new["design"]
-    if {k for k in set(od) | set(nd) if od.get(k) != nd.get(k)} - {"n", "design_sha256"}:
-        return False
     n_old = od.get("n")
     if nd["method"] != "sobol" or not isinstance(n_old, int) or not 0 < n_old < nd["n"]:
         return False
@@ -705,11 +713,7 @@ def _reusable_rows(src: Path, out: Path, manifest: dict, shape_idx, cont, runner
         raise InputError(f"reuse = {str(src)!r} is the output directory; the set to reuse "
                          "must be another directory (a set is never rewritten in place)")
     old = read_manifest(src)
-    diff = set(_same_dataset(old, manifest)) - {"code_version", "design", "shards",
-                                                 *_FORMAT_KEYS}
-    od, nd = old.get("design", {}), manifest["design"]
-    diff |= {f"design.{k}" for k in set(od) | set(nd)
-             if k not in ("n", "design_sha256") and od.get(k) != nd.get(k)}
+    diff = _differences_but_size(old, manifest, also=("code_version",))
     if diff:
         raise InputError(f"reuse = {str(src)!r} is another dataset (differs in: "
                          f"{', '.join(sorted(diff))}); only a set of the same design, soil, "

@@ -474,9 +474,9 @@ def _slow(shape_idx, cont):
 
 
 def _old_set(path, monkeypatch, n=120):
-    monkeypatch.setattr(highfi, "__version__", "0.0.1")
-    generate(path, n=n, seed=5, runner=ToyRunner(), progress=False, shard_size=20)
-    monkeypatch.undo()
+    with monkeypatch.context() as mp:  # made by an older code version
+        mp.setattr(highfi, "__version__", "0.0.1")
+        generate(path, n=n, seed=5, runner=ToyRunner(), progress=False, shard_size=20)
     return path
 
 
