@@ -369,6 +369,8 @@ def page(t_start: float) -> None:
                    f"validity (largest ensemble spread "
                    f"{100 * max(max(sur.spread['ppv_rel']), max(sur.spread['kbf_max_rel'])):.2g} %"
                    f"). Use 'Validate with full solver' for a full-solver run.")
+        for text in sur.notes:
+            st.warning(text)
     elif full is not None:
         primary, note = full, "full solver"
         if sur_problem:

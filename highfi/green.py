@@ -223,15 +223,18 @@ def tapered_axle_forces(x_m: np.ndarray, force_n: np.ndarray, half_length_m: flo
     return np.asarray(force_n, dtype=float) * taper_weights(x_m, half_length_m, taper_m)
 
 
-def path_nodal_forces(path_x_m: np.ndarray, x_m: np.ndarray, force_n: np.ndarray
-                      ) -> np.ndarray:
+def path_nodal_forces(path_x_m: np.ndarray, x_m: np.ndarray, force_n: np.ndarray,
+                      spreading: str | None = None) -> np.ndarray:
     """Vertical nodal forces (N, +z) on the half model's path nodes: (n_path, nt).
 
     Each axle force (both wheels, pushing down) gives -F/2 on the half model, spread on the
-    two path nodes around its position with the linear shape functions of the wheel-track
-    line, as :func:`highfi.ground.wheel_track_loads` does for the direct run. Loads off
-    the path are dropped (they are tapered to zero before it ends).
+    path nodes around its position with ``spreading`` (None: the default,
+    :data:`highfi.ground.DEFAULT_SPREADING`; :func:`highfi.ground.spreading_weights`), as
+    :func:`highfi.ground.wheel_track_loads` does for the direct run. Loads off the path are
+    dropped (they are tapered to zero before it ends).
     """
+    from highfi.ground import DEFAULT_SPREADING, spreading_weights
+
     xn = np.asarray(path_x_m, dtype=float)
     x_m = np.atleast_2d(x_m)
     force_n = np.atleast_2d(force_n)
@@ -240,23 +243,23 @@ def path_nodal_forces(path_x_m: np.ndarray, x_m: np.ndarray, force_n: np.ndarray
     out = np.zeros((n_path, nt))
     cols = np.arange(nt)
     for xa, fa in zip(x_m, force_n, strict=True):
-        u = (xa - xn[0]) / h
-        on = (u >= 0) & (u <= n_path - 1) & (fa != 0)
-        i = np.clip(np.floor(u).astype(np.int64), 0, n_path - 2)
-        w = u - i
-        np.add.at(out, (i[on], cols[on]), -0.5 * fa[on] * (1 - w[on]))
-        np.add.at(out, (i[on] + 1, cols[on]), -0.5 * fa[on] * w[on])
+        on = fa != 0
+        idx, w = spreading_weights((xa[on] - xn[0]) / h, n_path,
+                                   spreading or DEFAULT_SPREADING)
+        np.add.at(out, (idx, np.broadcast_to(cols[on][:, None], idx.shape)),
+                  -0.5 * fa[on][:, None] * w)
     return out
 
 
 def superpose(gf: GreenFunction, x_m: np.ndarray, force_n: np.ndarray,
-              f_cut_hz: float | None = None) -> np.ndarray:
+              f_cut_hz: float | None = None, spreading: str | None = None) -> np.ndarray:
     """Receiver velocities (m/s), (3, n_distances, nt), of axle loads sampled at gf.dt_s.
 
     ``x_m``, ``force_n``: (n_axles, nt) positions (m) and forces (N, both wheels, >= 0),
     already tapered (:func:`tapered_axle_forces`). ``f_cut_hz``: if given, the convolution
     is done for the frequencies below it only (the result is band-limited to f_cut; the
     pipeline low-passes at f_max < f_cut anyway), which is several times faster.
+    ``spreading``: of the loads on the path nodes (:func:`path_nodal_forces`).
 
     The band limit is applied only to a record whose loads have ended (every nodal force
     zero at the last sample); otherwise the whole band is convolved. A record that ends
@@ -269,7 +272,7 @@ def superpose(gf: GreenFunction, x_m: np.ndarray, force_n: np.ndarray,
     decimation kept the last sample)."""
     force_n = np.atleast_2d(np.asarray(force_n, dtype=float))
     nt = force_n.shape[1]
-    f = path_nodal_forces(gf.path_x_m, x_m, force_n)
+    f = path_nodal_forces(gf.path_x_m, x_m, force_n, spreading)
     active = np.flatnonzero(np.any(f != 0, axis=1))
     n_fft = sfft.next_fast_len(nt + gf.velocity.shape[-1] - 1, real=True)
     n_all = n_fft // 2 + 1

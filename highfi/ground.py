@@ -74,6 +74,10 @@ __all__ = [
     "direct_moving_load",
     "direct_moving_load_from",
     "wheel_track_loads",
+    "SPREADINGS",
+    "DEFAULT_SPREADING",
+    "keys_cubic",
+    "spreading_weights",
     "ramp_in",
     "point_load_response",
     "impulse_response",
@@ -788,17 +792,70 @@ class ReceiverResponse:
     acceleration_m_s2: np.ndarray
 
 
-def _line_weights(xn: np.ndarray, xp: float, patch: float) -> tuple[np.ndarray, np.ndarray]:
-    """Consistent nodal weights (summing to 1) of a unit load at xp on the node line xn.
+SPREADINGS = ("cubic", "linear")
+DEFAULT_SPREADING = "cubic"
 
-    Point load: linear shape functions of the segment containing xp. Patch (length
-    ``patch`` > 0, uniform pressure): exact integral of the hat functions over the patch
-    (midpoint rule per overlapped segment, exact for linear functions). Parts outside the
-    line are dropped (the weights then sum to less than 1)."""
+
+def keys_cubic(s: np.ndarray) -> np.ndarray:
+    """Keys' cubic convolution kernel (a = -1/2): 1 at 0, 0 at the other integers, support
+    |s| < 2. Its weights sum to 1 and reproduce polynomials up to degree 2 exactly."""
+    s = np.abs(np.asarray(s, dtype=float))
+    return np.where(s <= 1.0, (1.5 * s - 2.5) * s * s + 1.0,
+                    np.where(s < 2.0, ((-0.5 * s + 2.5) * s - 4.0) * s + 2.0, 0.0))
+
+
+def spreading_weights(u: np.ndarray, n_nodes: int, spreading: str = DEFAULT_SPREADING
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """Nodal weights of unit loads at fractional node positions ``u`` (n,) on a uniform
+    line of ``n_nodes`` nodes (u = 0 at the first node): (node index (n, k), weight (n, k)),
+    k = 2 ("linear") or 4 ("cubic"). Positions off the line get no weight.
+
+    "linear": the linear shape functions of the segment holding the load, what the FE
+    model's own interpolation gives. "cubic": Keys' kernel on the four nearest nodes
+    (:func:`keys_cubic`); it reproduces a field quadratic along the line, where the linear
+    weights reproduce only a linear one, so the field of a moving load does not jump in
+    slope at every node it passes (docs/ground.md section 11). A segment whose four-node
+    stencil leaves the line (the first and last) falls back to the linear weights.
+    """
+    check_choice("spreading", spreading, SPREADINGS)
+    u = np.asarray(u, dtype=float)
+    on = (u >= 0) & (u <= n_nodes - 1)
+    i = np.clip(np.floor(u).astype(np.int64), 0, max(n_nodes - 2, 0))
+    w = u - i
+    if spreading == "linear" or n_nodes < 4:
+        idx = np.stack([i, i + 1], axis=-1)
+        wts = np.stack([1.0 - w, w], axis=-1)
+    else:
+        idx = i[:, None] + np.arange(-1, 3)
+        wts = keys_cubic(w[:, None] - np.arange(-1, 3))
+        edge = (i == 0) | (i == n_nodes - 2)
+        wts[edge] = np.column_stack([np.zeros(edge.sum()), 1.0 - w[edge], w[edge],
+                                     np.zeros(edge.sum())])
+        idx = np.clip(idx, 0, n_nodes - 1)
+    wts = np.where(on[:, None], wts, 0.0)
+    return idx, wts
+
+
+def _line_weights(xn: np.ndarray, xp: float, patch: float,
+                  spreading: str = DEFAULT_SPREADING) -> tuple[np.ndarray, np.ndarray]:
+    """Nodal weights (summing to 1) of a unit load at xp on the node line xn.
+
+    Point load: :func:`spreading_weights` ("linear": the linear shape functions of the
+    segment containing xp; "cubic": Keys' kernel over four nodes, on the line's uniform
+    stretch). Patch (length ``patch`` > 0, uniform pressure): exact integral of the hat
+    functions over the patch (midpoint rule per overlapped segment, exact for linear
+    functions). Parts outside the line are dropped (the weights then sum to less than 1)."""
     if patch <= 0.0:
         if xp < xn[0] or xp > xn[-1]:
             return np.zeros(0, np.int64), np.zeros(0)
         i = int(np.clip(np.searchsorted(xn, xp, side="right") - 1, 0, len(xn) - 2))
+        if spreading == "cubic" and 1 <= i <= len(xn) - 3:
+            lo, hi = i - 1, i + 3
+            step = np.diff(xn[lo:hi])
+            if np.allclose(step, step[0], rtol=1e-9):  # a uniform stretch of the line
+                idx, w = spreading_weights(np.array([(xp - xn[lo]) / step[0]]), 4, "cubic")
+                # the four-node stencil of the 4-node sub-line is its interior segment 1
+                return lo + idx[0], w[0]
         w = (xp - xn[i]) / (xn[i + 1] - xn[i])
         return np.array([i, i + 1]), np.array([1.0 - w, w])
     lo, hi = xp - 0.5 * patch, xp + 0.5 * patch
@@ -821,21 +878,33 @@ def _line_weights(xn: np.ndarray, xp: float, patch: float) -> tuple[np.ndarray, 
 
 def wheel_track_loads(model: GroundModel, x_m: np.ndarray, force_n: np.ndarray,
                       wheel_track_y_m: float = 1.0, *, patch_length_m: float = 0.0,
-                      half_model_factor: float = 0.5) -> Callable[[int], tuple]:
+                      half_model_factor: float = 0.5,
+                      spreading: str = DEFAULT_SPREADING,
+                      line_range_m: tuple[float, float] | None = None) -> Callable[[int], tuple]:
     """Load callable for :func:`newmark_steps`: axles at x_m[k, n] with force_n[k, n].
 
     Each axle force (both wheels, >= 0, pushing down) is multiplied by
     ``half_model_factor`` (0.5: one wheel on the half model) and spread on the wheel-track
-    node line with the linear shape functions along x (optional uniform contact patch).
-    Positions off the mesh contribute nothing (a warning is issued once).
+    node line along x with ``spreading`` (:func:`spreading_weights`; a uniform contact
+    patch, if given, with the linear shape functions). ``line_range_m``: use only the
+    wheel-track nodes within (x_lo, x_hi), as the Green's-function path does (its first
+    and last segment take the linear weights, and loads beyond it are dropped); None: the
+    whole line. Positions off the line contribute nothing (a warning is issued once).
     """
     x_m = np.atleast_2d(np.asarray(x_m, dtype=float))
     force_n = np.atleast_2d(np.asarray(force_n, dtype=float))
     if x_m.shape != force_n.shape:
         raise InputError(f"x_m shape {x_m.shape} and force_n shape {force_n.shape} differ")
     nodes, xn = model.mesh.wheel_track_line(wheel_track_y_m)
+    if line_range_m is not None:
+        keep = (xn >= line_range_m[0] - 1e-9) & (xn <= line_range_m[1] + 1e-9)
+        if keep.sum() < 2:
+            raise InputError(f"line_range_m = {line_range_m} m holds {keep.sum()} wheel-track "
+                             "nodes; at least 2 are needed")
+        nodes, xn = nodes[keep], xn[keep]
     zdofs = model.dofs(nodes, 2)
     check_range("patch_length_m", patch_length_m, 0.0, 5.0, "m")
+    check_choice("spreading", spreading, SPREADINGS)
     warned = [False]
 
     def f(n: int):
@@ -846,7 +915,7 @@ def wheel_track_loads(model: GroundModel, x_m: np.ndarray, force_n: np.ndarray,
             F = force_n[k, n]
             if F == 0.0:
                 continue
-            idx, w = _line_weights(xn, x_m[k, n], patch_length_m)
+            idx, w = _line_weights(xn, x_m[k, n], patch_length_m, spreading)
             if w.sum() < 1.0 - 1e-12 and not warned[0]:
                 warnings.warn(f"axle {k} at x = {x_m[k, n]:g} m is (partly) off the mesh "
                               f"x range [{xn[0]:g}, {xn[-1]:g}] m: that load is dropped",
@@ -900,6 +969,8 @@ def direct_moving_load(model, t_s, x_m, force_n, wheel_track_y_m: float = 1.0,
                        receivers_y_m: Iterable[float] = range(2, 25), *,
                        receiver_x_m: float = 0.0, patch_length_m: float = 0.0,
                        ramp_s: float = 0.0, solver: str = "auto",
+                       spreading: str = DEFAULT_SPREADING,
+                       line_range_m: tuple[float, float] | None = None,
                        progress: Callable[[int, int], None] | None = None
                        ) -> ReceiverResponse:
     """Direct FE run of moving axle loads; the reference for the Green's-function path.
@@ -910,7 +981,10 @@ def direct_moving_load(model, t_s, x_m, force_n, wheel_track_y_m: float = 1.0,
     wheels, N, >= 0). Each axle loads the half model with F/2 at y = wheel_track_y_m.
     Receivers: surface nodes at (receiver_x_m, y, 0). The model starts at rest without load
     (at t = -dt): ``ramp_s`` > 0 ramps the forces in (:func:`ramp_in`) to avoid the
-    transient of a suddenly applied static weight.
+    transient of a suddenly applied static weight. ``spreading``: how a load between two
+    nodes of the wheel track is spread on them (:func:`spreading_weights`);
+    ``line_range_m``: the stretch of the wheel track that carries loads
+    (:func:`wheel_track_loads`).
     """
     dt = _uniform_dt(t_s)
     t_s = np.asarray(t_s, dtype=float)
@@ -928,7 +1002,8 @@ def direct_moving_load(model, t_s, x_m, force_n, wheel_track_y_m: float = 1.0,
     dist = np.asarray(list(receivers_y_m), dtype=float)
     rec = mesh.receiver_nodes(dist, receiver_x_m)
     loads = wheel_track_loads(system.model, x_m, force_n, wheel_track_y_m,
-                              patch_length_m=patch_length_m)
+                              patch_length_m=patch_length_m, spreading=spreading,
+                              line_range_m=line_range_m)
     U, V, A = record_nodes(system, loads, t_s.size, rec, progress=progress)
     return ReceiverResponse(t_s.copy(), dist, U, V, A)
 

@@ -153,15 +153,18 @@ def indicators_from_velocity(v_xyz: np.ndarray, dt_s: float) -> tuple[dict, dict
     return ppv_c, kbf_c
 
 
-def _direct_velocity(gf: GreenFunction, loads, forces, progress) -> np.ndarray:
-    from highfi.ground import direct_moving_load, model_from_mesh
+def _direct_velocity(gf: GreenFunction, loads, forces, progress, spreading: str | None = None
+                     ) -> np.ndarray:
+    from highfi.ground import DEFAULT_SPREADING, direct_moving_load, model_from_mesh
     from highfi.mesh import build_mesh
 
     meta = gf.meta
     model = model_from_mesh(build_mesh(green_soil(gf), green_mesh_spec(gf)),
                             mass=meta["spec"]["mass"])
     resp = direct_moving_load(model, loads.t_s, loads.x_m, forces, gf.wheel_track_y_m,
-                              gf.distances_m, solver=meta["spec"]["solver"], progress=progress)
+                              gf.distances_m, solver=meta["spec"]["solver"], progress=progress,
+                              spreading=spreading or DEFAULT_SPREADING,
+                              line_range_m=(float(gf.path_x_m[0]), float(gf.path_x_m[-1])))
     return resp.velocity_m_s
 
 
@@ -169,7 +172,7 @@ def run(scenario: Scenario, method: str = "green", *,
         green: str | Path | GreenFunction | None = None,
         histories_at_m=None,
         progress: Callable[[int, int], None] | None = None,
-        linear_vehicle: bool = False) -> Result:
+        linear_vehicle: bool = False, spreading: str | None = None) -> Result:
     """Full-solver result of one scenario.
 
     ``method``: "green" (superposition of the stored Green's function) or "direct" (FE
@@ -178,6 +181,9 @@ def run(scenario: Scenario, method: str = "green", *,
     (m) at which to keep the filtered velocity histories. ``progress(n, total)`` is called
     during the direct FE run. ``linear_vehicle``: tyres that may pull instead of lifting
     off (:func:`scenario_loads`), a reference for how much the lift-off changes.
+    ``spreading``: how an axle load between two path nodes is spread on them (None: the
+    default, "cubic" from 0.3.0; "linear" is what 0.2.0 and earlier did,
+    :func:`highfi.ground.spreading_weights`).
     """
     check_choice("method", method, METHODS)
     if not isinstance(scenario, Scenario):
@@ -190,9 +196,10 @@ def run(scenario: Scenario, method: str = "green", *,
     half = float(gf.meta["spec"]["mesh"]["x_range_m"][1])
     forces = tapered_axle_forces(loads.x_m, loads.force_n, half, gf.taper_m)
     if method == "green":
-        v = superpose(gf, loads.x_m, forces, f_cut_hz=F_CUT_FACTOR * gf.f_max_hz)
+        v = superpose(gf, loads.x_m, forces, f_cut_hz=F_CUT_FACTOR * gf.f_max_hz,
+                      spreading=spreading)
     else:
-        v = _direct_velocity(gf, loads, forces, progress)
+        v = _direct_velocity(gf, loads, forces, progress, spreading)
     v = postprocess(v, gf.dt_s, gf.f_max_hz)
     ppv_c, kbf_c = indicators_from_velocity(*decimated(v, gf.dt_s, gf.f_max_hz))
     hist = None

@@ -225,7 +225,8 @@ class Estimate:
     """One answer for one scenario: the result document; surrogate only: the band (ln
     half-width per distance of the "max" curves: value x exp(+-band)), what it is
     (``band_note``) and the ensemble spread (std of ln over the members) it comes from;
-    why the surrogate should not be trusted (empty if it can); velocity histories (full
+    why the surrogate should not be trusted (empty if it can); notes that do not stop it
+    (``notes``: a model trained on an older full solver); velocity histories (full
     solver only: ``t_s``, ``distances_m``, ``velocity_mm_s`` (3, n_dist, nt))."""
 
     doc: dict
@@ -233,6 +234,7 @@ class Estimate:
     band_note: str = ""
     spread: dict[str, list[float]] | None = None
     reasons: list[str] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
     histories: dict | None = None
     seconds: float = 0.0
 
@@ -276,7 +278,22 @@ def surrogate_estimate(model, scenario: Scenario,
     if worst > max_uncertainty:
         reasons.append(f"ensemble uncertainty {100 * worst:.3g} % above the app's threshold "
                        f"{100 * max_uncertainty:.3g} %")
-    return Estimate(res.to_dict(), band=band, band_note=note, spread=spread, reasons=reasons)
+    return Estimate(res.to_dict(), band=band, band_note=note, spread=spread, reasons=reasons,
+                    notes=stale_model_notes(model.meta))
+
+
+def stale_model_notes(meta: dict) -> list[str]:
+    """Why a surrogate's numbers may differ from the full solver of this code: its training
+    set was made by another code version ([] if it was made by this one or says nothing)."""
+    import highfi
+
+    made_by = ((meta.get("dataset") or {}).get("code_version"))
+    if not made_by or made_by == highfi.__version__:
+        return []
+    return [f"This surrogate was trained on full-solver results of code version {made_by}; "
+            f"the full solver is now {highfi.__version__}, whose results can differ (see "
+            "the README's 'Code versions'). The full solver ('Validate with full solver') "
+            "gives this version's numbers; retrain to bring the surrogate up to date."]
 
 
 def full_solver_estimate(scenario: Scenario, history_distances_m) -> Estimate:

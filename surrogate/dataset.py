@@ -671,32 +671,31 @@ def _with_reused(a: int, b: int, ix: np.ndarray, run_out: np.ndarray, run_err: l
 
 # ------------------------------------------------------------------------- reuse
 
+#: Code versions whose sets no later version can reuse, and why (every scenario changed).
+NOT_REUSABLE = {
+    v: f"{v} -> 0.3.0: the axle loads are spread on the path nodes with Keys' cubic kernel "
+       "instead of the linear shape functions (highfi.ground.spreading_weights), which "
+       "changes every scenario's result"
+    for v in ("0.1.0", "0.2.0")
+}
+
+
 def changed_since(code_version: str, runner=None, soil_id: str = "ducarne2017",
                   vehicle: str = domain.DEFAULT_VEHICLE):
     """(rule, description) for a set made by ``code_version``: ``rule(shape_idx, cont)``
     is the bool mask of the scenarios whose result the code changes since then may have
-    changed; None if no rule is known (then the set cannot seed one of this version).
+    changed; None if no rule is known or every scenario changed (then the set cannot seed
+    one of this version; :data:`NOT_REUSABLE` says why for the known versions).
 
     - the same version: nothing changed;
-    - 0.1.0 (full solver): a record that ends with an axle load still on the load path
-      (the slow crossings, :func:`highfi.pipeline.record_ends_on_path`) is convolved over
-      the whole band from 0.2.0; every other scenario runs the same code as before.
+    - 0.1.0 and 0.2.0 (full solver): every scenario changed in 0.3.0 (the cubic spreading
+      of the loads on the path nodes). The 0.1.0 -> 0.2.0 rule was: the scenarios whose
+      record ends with an axle load on the load path
+      (:func:`highfi.pipeline.record_ends_on_path`).
     """
     if code_version == highfi.__version__:
         return (lambda shape_idx, cont: np.zeros(len(shape_idx), dtype=bool)), \
             "the same code version: nothing changed"
-    if code_version == "0.1.0" and isinstance(runner, HighfiRunner):
-        from highfi.pipeline import get_green, record_ends_on_path
-
-        gf = get_green(runner.green if runner.green is not None else soil_id)
-
-        def rule(shape_idx, cont):
-            return np.array([record_ends_on_path(sc, gf) for sc in scenarios_from_arrays(
-                shape_idx, cont, soil=soil_id, vehicle=vehicle)], dtype=bool)
-
-        return rule, ("0.1.0 -> 0.2.0: the scenarios whose record ends with an axle load on "
-                      "the load path are run again (highfi.green.superpose convolves them "
-                      "over the whole band); the others run the same code")
     return None
 
 
@@ -722,10 +721,12 @@ def _reusable_rows(src: Path, out: Path, manifest: dict, shape_idx, cont, runner
         found = changed_since(str(old.get("code_version")), runner, manifest["soil"],
                               manifest["vehicle"])
         if found is None:
+            why = NOT_REUSABLE.get(str(old.get("code_version")))
             raise InputError(f"reuse = {str(src)!r} was made by code version "
                              f"{old.get('code_version')!r} with runner {old.get('runner')!r};"
-                             f" no rule says which of its scenarios this version "
-                             f"({highfi.__version__}) changes: generate the set afresh")
+                             + (f" {why}: generate the set afresh" if why else
+                                f" no rule says which of its scenarios this version "
+                                f"({highfi.__version__}) changes: generate the set afresh"))
         changed, rule_text = found
     else:
         rule_text = "given by the caller (generate(changed=...))"

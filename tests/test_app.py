@@ -123,6 +123,25 @@ def test_band_is_the_calibrated_interval_else_two_spreads(data):
     assert "calibrated 95 % interval" in texts(run_app().caption)
 
 
+def test_a_model_of_an_older_full_solver_says_so(data):
+    """A surrogate whose training set another code version made still answers, with a
+    warning naming both versions; one of this version gets none."""
+    import highfi
+    from planner import core
+    from surrogate import load_model
+    from surrogate.predict import SurrogateModel
+
+    model = load_model(data / "models" / "ducarne2017")
+    scenario = core.build_scenario(dict(core.DEFAULT_INPUTS))
+    assert model.meta["dataset"]["code_version"] == highfi.__version__
+    assert core.surrogate_estimate(model, scenario).notes == []
+    old = SurrogateModel(model.ensemble, model.meta | {
+        "dataset": model.meta["dataset"] | {"code_version": "0.0.9"}})
+    est = core.surrogate_estimate(old, scenario)
+    assert est.trusted and len(est.notes) == 1
+    assert "code version 0.0.9" in est.notes[0] and highfi.__version__ in est.notes[0]
+
+
 @pytest.mark.parametrize("key, value, source", [
     ("shape", "half-sine", "surrogate"),
     ("height_mm", 80.0, "surrogate"),

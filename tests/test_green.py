@@ -16,7 +16,13 @@ from highfi.green import (
     taper_weights,
     tapered_axle_forces,
 )
-from highfi.ground import direct_moving_load, model_from_mesh, wheel_track_loads
+from highfi.ground import (
+    direct_moving_load,
+    keys_cubic,
+    model_from_mesh,
+    spreading_weights,
+    wheel_track_loads,
+)
 from highfi.mesh import build_mesh
 from highfi.soil import DUCARNE2017
 
@@ -62,12 +68,14 @@ def test_mirrored_node_is_exact(test_green, half_model):
     np.testing.assert_allclose(sp_[1:], sm[1:], atol=1e-12 * scale)
 
 
-def test_nodal_forces_match_the_direct_runs_spreading(test_green, half_model):
+@pytest.mark.parametrize("spreading", ["cubic", "linear"])
+def test_nodal_forces_match_the_direct_runs_spreading(test_green, half_model, spreading):
     xn = test_green.path_x_m
     x = np.array([[-2.3, 0.0, 0.7, 2.99]])
     f = np.array([[1000.0, 2000.0, 3000.0, 500.0]])
-    ours = path_nodal_forces(xn, x, f)
-    theirs = wheel_track_loads(half_model, x, f, 1.0)
+    ours = path_nodal_forces(xn, x, f, spreading)
+    theirs = wheel_track_loads(half_model, x, f, 1.0, spreading=spreading,
+                               line_range_m=(xn[0], xn[-1]))
     nodes, x_line = half_model.mesh.wheel_track_line(1.0)
     zdofs = half_model.dofs(nodes, 2)
     for n in range(x.shape[1]):
@@ -169,3 +177,54 @@ def test_single_precision_green_function_equals_double():
     scale = np.abs(double.velocity).max(axis=(1, 2, 3))
     diff = np.abs(single.velocity - double.velocity).max(axis=(1, 2, 3)) / scale
     assert np.all(diff < 2e-4) and np.all(diff > 0), diff
+
+
+def test_keys_kernel_and_weights_closed_form():
+    """Keys' kernel: 1 at 0, 0 at the other integers, zero beyond 2; on a line the cubic
+    weights sum to 1 and reproduce 1, x and x^2 exactly, where the linear ones miss x^2 by
+    h^2 w (1 - w) (w the position within the segment); off the line there is no weight."""
+    assert keys_cubic(np.array([0.0, 1.0, -1.0, 2.0, -2.0, 2.5])).tolist() == [1, 0, 0, 0, 0, 0]
+    h, n = 0.5, 12
+    xn = -3.0 + h * np.arange(n)
+    u = np.random.default_rng(0).uniform(1.0, n - 2.0, 200)  # interior segments
+    x = xn[0] + h * u
+    for spreading in ("cubic", "linear"):
+        idx, w = spreading_weights(u, n, spreading)
+        np.testing.assert_allclose(w.sum(axis=1), 1.0, rtol=0, atol=1e-14)
+        np.testing.assert_allclose((w * xn[idx]).sum(axis=1), x, rtol=0, atol=1e-13)
+        second = (w * xn[idx] ** 2).sum(axis=1) - x**2
+        frac = u - np.floor(u)
+        expected = 0.0 if spreading == "cubic" else h * h * frac * (1 - frac)
+        np.testing.assert_allclose(second, expected, rtol=0, atol=1e-12)
+    idx, w = spreading_weights(np.array([-0.1, n - 0.9]), n, "cubic")
+    assert not w.any()
+
+
+def test_cubic_spreading_converges_faster_than_linear():
+    """The field of a load moving past the nodes, sum_n w_n(x) g(x_n), against g(x) for a
+    smooth g (a Gaussian of width 1 m, like a Green's function seen from a receiver): the
+    linear weights converge as h^2 and their slope, what a receiver feels as velocity, only
+    as h (it jumps at every node); the cubic kernel converges as h^3 in value and h^2 in
+    slope, and is more accurate at the path's 0.5 m already."""
+    def g(x):
+        return np.exp(-(x / 1.0) ** 2)
+
+    def errors(h, spreading):
+        xn = np.arange(-8.0, 8.0 + h / 2, h)
+        x = np.linspace(-4.0, 4.0, 4001)
+        idx, w = spreading_weights((x - xn[0]) / h, xn.size, spreading)
+        field = (w * g(xn)[idx]).sum(axis=1)
+        err = field - g(x)
+        slope_err = np.gradient(field, x) - np.gradient(g(x), x)
+        return np.abs(err).max(), np.abs(slope_err).max()
+
+    rates = {}
+    for spreading in ("linear", "cubic"):
+        (e1, s1), (e2, s2) = errors(0.25, spreading), errors(0.125, spreading)
+        rates[spreading] = (np.log2(e1 / e2), np.log2(s1 / s2), *errors(0.5, spreading))
+    assert rates["linear"][0] == pytest.approx(2.0, abs=0.2)
+    assert rates["linear"][1] == pytest.approx(1.0, abs=0.2)
+    assert rates["cubic"][0] == pytest.approx(3.0, abs=0.3)
+    assert rates["cubic"][1] == pytest.approx(2.0, abs=0.3)
+    assert rates["cubic"][2] < 0.3 * rates["linear"][2]  # value error at h = 0.5 m (0.24)
+    assert rates["cubic"][3] < 0.4 * rates["linear"][3]  # slope error at h = 0.5 m (0.33)

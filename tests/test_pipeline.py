@@ -183,15 +183,17 @@ def test_cli_run_json_and_bad_input(data_env, tmp_path):
 
 
 def test_record_ends_on_path_from_the_timing_alone():
-    """The rule of the 0.1.0 -> 0.2.0 change (which scenarios a set of 0.1.0 must run
-    again): from the record's timing, against the nodal forces of the actual vehicle run on
-    the production path (|x| <= 12 m, 3 m taper), over speeds on both sides of where the
-    last axle leaves the path at the record's end (about 20.9 km/h)."""
+    """Whether an axle is still on the load path at the record's end (the slow crossings,
+    which superpose convolves over the whole band; the 0.1.0 -> 0.2.0 reuse rule): from
+    the record's timing, against the nodal forces of the actual vehicle run on the
+    production path (|x| <= 12 m, 3 m taper), over speeds on both sides of where the last
+    axle leaves the path at the record's end (about 20.9 km/h). Since 0.3.0 every
+    scenario of an older set changed, so no rule is offered for 0.1.0 or 0.2.0."""
     from pathlib import Path
 
     from highfi import pipeline
     from highfi.green import load_green, path_nodal_forces, tapered_axle_forces
-    from surrogate.dataset import HighfiRunner, changed_since
+    from surrogate.dataset import NOT_REUSABLE, HighfiRunner, changed_since
 
     path = Path(pipeline.__file__).resolve().parents[1] / "data/green/ducarne2017/green.npz"
     gf = load_green(path)
@@ -207,6 +209,6 @@ def test_record_ends_on_path_from_the_timing_alone():
         got.append(pipeline.record_ends_on_path(sc, gf))
     assert got == expected
     assert 5 <= sum(got) <= len(got) - 5  # both kinds occur
-    rule, _ = changed_since("0.1.0", HighfiRunner(green=str(path)))
-    cont = np.array([[0.05, 2.0, kmh / 3.6, 1.0] for kmh in speeds_kmh])
-    assert rule(np.full(len(cont), 2), cont).tolist() == expected
+    for old in ("0.1.0", "0.2.0"):
+        assert changed_since(old, HighfiRunner(green=str(path))) is None
+        assert "cubic" in NOT_REUSABLE[old]
