@@ -20,9 +20,11 @@ def median_time(fn, repeat: int, *, warmup: bool = True) -> float:
     return statistics.median(times)
 
 
-#: The smaller domain of the convergence studies: load path |x| <= 6 m, 6 m graded margins,
-#: 15 m deep, receivers to 24 m (the production mesh otherwise).
-REDUCED_DOMAIN = {"x_range_m": (-6.0, 6.0), "margin_m": 6.0, "depth_m": 15.0}
+#: The smaller domain of the convergence studies: load path |x| <= 6 m, 6 m graded margins
+#: (all of them the absorbing layer: the production's 10 m does not fit), 15 m deep,
+#: receivers to 24 m (the production mesh otherwise).
+REDUCED_DOMAIN = {"x_range_m": (-6.0, 6.0), "margin_m": 6.0, "depth_m": 15.0,
+                  "absorbing_width_m": None}
 
 
 def validation_case_row(**changes) -> dict:
