@@ -42,7 +42,8 @@ def run_run(args: argparse.Namespace) -> int:
     scenario = scenario_from_args(args)
     hist = None if args.history is None else [args.history]
     progress = _tqdm_progress("direct FE run") if args.method == "direct" else None
-    result = run(scenario, args.method, histories_at_m=hist, progress=progress)
+    result = run(scenario, args.method, histories_at_m=hist, progress=progress,
+                 spreading=args.spreading)
     if args.json:
         print(json.dumps(result.to_dict(), indent=2))
     if args.csv:
@@ -73,6 +74,9 @@ def add_parser(sub) -> None:
     p.add_argument("--soil", default="ducarne2017", help="soil id with stored Green's functions")
     p.add_argument("--method", default="green", choices=("green", "direct"),
                    help="green (superposition, default) or direct (FE reference, slow)")
+    p.add_argument("--spreading", default="cubic", choices=("cubic", "linear"),
+                   help="how an axle load is spread on the path nodes: cubic (Keys' kernel, "
+                        "from 0.3.0) or linear (the shape functions, 0.2.0 and earlier)")
     p.add_argument("--json", action="store_true", help="print the result document (JSON)")
     p.add_argument("--csv", default=None, help="write the indicators table (mm/s) to CSV")
     p.add_argument("--plot", default=None, help="PNG of PPV and KB_F,max versus distance")

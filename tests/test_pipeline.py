@@ -180,6 +180,19 @@ def test_cli_run_json_and_bad_input(data_env, tmp_path):
     nosoil = subprocess.run([sys.executable, "-m", "highfi.cli", "run", "--soil", "peat"],
                             capture_output=True, text=True, env=env, timeout=120)
     assert nosoil.returncode == 2 and "highfi green --soil peat" in nosoil.stderr
+    flags = ["--shape", "watts", "--height-mm", "100", "--length-m", "3.6", "--speed-kmh", "30"]
+    docs = {}
+    for spreading in ("linear", "cubic"):
+        r = subprocess.run([sys.executable, "-m", "highfi.cli", "run", *flags, "--json",
+                            "--spreading", spreading], capture_output=True, text=True,
+                           env=env, timeout=300)
+        assert r.returncode == 0, r.stderr
+        docs[spreading] = np.array(json.loads(r.stdout)["ppv_mm_s"]["max"])
+        ref = run(Scenario(Hump("watts", 0.1, 3.6), 30 / 3.6),
+                  green=str(data_env / "green" / "ducarne2017" / "green.npz"),
+                  spreading=spreading)
+        np.testing.assert_allclose(docs[spreading], 1e3 * ref.ppv_m_s["max"], rtol=1e-4)
+    assert np.abs(docs["cubic"] / docs["linear"] - 1).max() > 1e-3  # the flag does something
 
 
 def test_record_ends_on_path_from_the_timing_alone():
