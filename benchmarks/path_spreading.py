@@ -15,9 +15,12 @@ part of it.
 This script puts ``--n`` scenarios of a training set (a fixed random sample of its rows)
 through Green's functions of ducarne2017 on the production domain at each element size
 ``--hs`` (the path node spacing is the element size), with both spreadings, and compares
-every y and z output (PPV and KB_F,max at the 23 distances) with the finest cubic run. The
-x component is left out: its production kernel comes from a second, reciprocal run at
-every h (docs/ground.md section 10); y and z come from the same vertical-load run.
+every output (PPV and KB_F,max at the 23 distances) with the finest cubic run, y and z
+apart from x. All components here come from the one vertical-load run per h, x by
+translation (the production kernel takes x from a second, reciprocal run per node,
+docs/ground.md section 10, which would cost about 17 min at 0.5 m and hours at 0.25 m):
+for how the spreading converges that is the same question, on a kernel of the same
+smoothness along the path.
 The Green's functions are cached in ``--cache`` (z only, about 5 min at h = 0.5 m and
 15 min at 0.25 m on 2 cores, 80-250 MB each).
 """
@@ -32,7 +35,8 @@ from pathlib import Path
 
 import numpy as np
 
-COLUMNS_NOTE = "y and z components of PPV and KB_F,max at 2-24 m (92 of the 184 outputs)"
+GROUPS = {"yz": "y and z components of PPV and KB_F,max at 2-24 m (92 outputs)",
+          "x": "x component of PPV and KB_F,max at 2-24 m (46 outputs; x by translation)"}
 
 
 def green_at(h: float, cache: Path):
@@ -85,7 +89,8 @@ def main() -> None:
     df = load_dataset(args.data)
     shape_idx, cont, _ = arrays(df)
     pick = np.random.default_rng(args.seed).choice(len(df), args.n, replace=False)
-    cols = [j for j, c in enumerate(domain.OUTPUT_COLUMNS) if "_y_" in c or "_z_" in c]
+    groups = {"yz": [j for j, c in enumerate(domain.OUTPUT_COLUMNS) if "_y_" in c or "_z_" in c],
+              "x": [j for j, c in enumerate(domain.OUTPUT_COLUMNS) if "_x_" in c]}
     out = {}
     t_all = time.perf_counter()
     for h in hs:
@@ -99,25 +104,25 @@ def main() -> None:
                 rows.append(np.concatenate([np.ravel([getattr(r, f"{ind}_m_s")[c]
                                                       for c in domain.OUT_COMPONENTS])
                                             for ind in ("ppv", "kbf_max")]))
-            out[(h, spreading)] = np.asarray(rows)[:, cols]
+            out[(h, spreading)] = np.asarray(rows)
     ref_key = (hs[-1], "cubic")
-    ref = out[ref_key]
-    table = {f"h={h:.4g} {s}": stats(v, ref) for (h, s), v in out.items() if (h, s) != ref_key}
-    doc = {"what": "deviation from the finest cubic run, " + COLUMNS_NOTE,
-           "reference": f"h = {hs[-1]:.4g} m, cubic", "n_scenarios": args.n,
-           "data": args.data, "seed": args.seed, "hs_m": hs, "deviation": table,
-           "seconds": time.perf_counter() - t_all}
-    if len(hs) > 1:  # the same spreading at the two finest h: what is left at the finest
-        doc["cubic_finest_vs_next"] = stats(out[(hs[-2], "cubic")], ref)
-        doc["linear_finest_vs_cubic_finest"] = stats(out[(hs[-1], "linear")], ref)
+    doc = {"reference": f"h = {hs[-1]:.4g} m, cubic", "n_scenarios": args.n,
+           "data": args.data, "seed": args.seed, "hs_m": hs,
+           "seconds": time.perf_counter() - t_all, "groups": {}}
+    for g, cols in groups.items():
+        ref = out[ref_key][:, cols]
+        table = {f"h={h:.4g} {s}": stats(v[:, cols], ref) for (h, s), v in out.items()
+                 if (h, s) != ref_key}
+        doc["groups"][g] = {"what": "deviation from the finest cubic run, " + GROUPS[g],
+                            "deviation": table}
+        print(f"\ndeviation from {doc['reference']} ({args.n} scenarios, {GROUPS[g]})")
+        print(f"{'run':>16} {'median':>8} {'p95':>8} {'cell p95 med':>13} "
+              f"{'cell p95 max':>13} {'>5 %':>7} {'>10 %':>7}")
+        for name, st in table.items():
+            print(f"{name:>16} {100 * st['median']:7.2f}% {100 * st['p95']:7.1f}% "
+                  f"{100 * st['median_cell_p95']:12.1f}% {100 * st['worst_cell_p95']:12.1f}% "
+                  f"{100 * st['share_above_5pct']:6.1f}% {100 * st['share_above_10pct']:6.1f}%")
     Path(args.out).write_text(json.dumps(doc, indent=2) + "\n")
-    print(f"\ndeviation from {doc['reference']} ({args.n} scenarios, {COLUMNS_NOTE})")
-    print(f"{'run':>16} {'median':>8} {'p95':>8} {'cell p95 med':>13} {'cell p95 max':>13}"
-          f" {'>5 %':>7} {'>10 %':>7}")
-    for name, st in table.items():
-        print(f"{name:>16} {100 * st['median']:7.2f}% {100 * st['p95']:7.1f}% "
-              f"{100 * st['median_cell_p95']:12.1f}% {100 * st['worst_cell_p95']:12.1f}% "
-              f"{100 * st['share_above_5pct']:6.1f}% {100 * st['share_above_10pct']:6.1f}%")
 
 
 if __name__ == "__main__":
