@@ -22,7 +22,8 @@ The parameters of a run (soil file hash, n, seed, training configuration) are ke
 functions and the training set; any other difference is refused (use ``--restart`` or
 another ``--work`` directory). A finished model whose training set has changed since
 (``surrogate dataset`` re-run on ``<work>/dataset``, which upgrades an older format) is
-trained, evaluated and registered again.
+trained, evaluated and registered again. A training set made by another code version is
+moved aside to ``<work>/dataset.v<version>`` and made again, then trained on.
 """
 
 from __future__ import annotations
@@ -229,6 +230,35 @@ def _model_is_stale(ctx: RetrainContext) -> bool:
         return True
 
 
+def _set_aside_older_dataset(ctx: RetrainContext) -> None:
+    """A training set in the work directory made by another code version cannot be resumed
+    or reused (a set never mixes versions): move it to ``dataset.v<version>`` (nothing is
+    deleted) and forget the dataset stage and those after it, so they run again."""
+    import highfi
+
+    from surrogate.dataset import MANIFEST, NOT_REUSABLE
+
+    mpath = ctx.dataset_dir / MANIFEST
+    try:
+        made_by = json.loads(mpath.read_text(encoding="utf-8")).get("code_version")
+    except (OSError, ValueError, AttributeError):
+        return
+    if made_by in (None, highfi.__version__):
+        return
+    aside = ctx.work / f"dataset.v{made_by}"
+    k = 1
+    while aside.exists():
+        k += 1
+        aside = ctx.work / f"dataset.v{made_by}-{k}"
+    ctx.dataset_dir.rename(aside)
+    why = NOT_REUSABLE.get(made_by, "its results may differ from this version's")
+    ctx.echo(f"the training set in {ctx.dataset_dir} was made by code version {made_by} "
+             f"({why}); moved to {aside.name}, and the stages dataset, "
+             f"{', '.join(TRAINING_STAGES)} run again with {highfi.__version__}")
+    for stage in ("dataset", *TRAINING_STAGES):
+        marker_path(ctx.work, stage).unlink(missing_ok=True)
+
+
 def marker_path(work: Path, stage: str) -> Path:
     return work / "stages" / f"{stage}.done"
 
@@ -279,6 +309,7 @@ def retrain(soil_file: str | Path, *, work: str | Path | None = None, n: int = 4
     ctx = RetrainContext(soil_file=soil_file, work=work, n=n, seed=seed, jobs=jobs,
                          backend=backend, scheduler=scheduler, config=config, runner=runner,
                          progress=progress, echo=echo, x_by_reciprocity=x_by_reciprocity)
+    _set_aside_older_dataset(ctx)
     module = sys.modules[__name__]
     for i, stage in enumerate(STAGES, start=1):
         marker = marker_path(work, stage)

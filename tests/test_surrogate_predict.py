@@ -15,6 +15,8 @@ import numpy as np
 import pytest
 import torch
 
+import highfi
+
 from highfi.errors import InputError
 from highfi.road import Hump
 from highfi.scenario import DISTANCES_M, Scenario
@@ -257,6 +259,7 @@ def test_retrain_stages_resume_and_register(tmp_path, monkeypatch):
     assert not (tmp_path / "data" / "models" / "example-site").exists()
 
     monkeypatch.setattr(rt, "stage_train", real_train)
+    real_dataset = rt.stage_dataset
     monkeypatch.setattr(rt, "stage_dataset", lambda ctx: pytest.fail("dataset redone"))
     log = []
     target = rt.retrain(SITE, **(kw | {"echo": log.append}))
@@ -300,6 +303,18 @@ def test_retrain_stages_resume_and_register(tmp_path, monkeypatch):
     assert any("dataset: done before, skipped" in s for s in log)
     assert load_model("example-site").meta["dataset"]["hash"] == dataset_hash(
         load_dataset(work / "dataset"))
+    # a set of another code version is moved aside, made again and trained on
+    man = work / "dataset" / "manifest.json"
+    doc = json.loads(man.read_text())
+    man.write_text(json.dumps(doc | {"code_version": "0.2.0"}))
+    monkeypatch.setattr(rt, "stage_dataset", real_dataset)
+    log = []
+    rt.retrain(SITE, **(kw | {"config": other, "echo": log.append}))
+    assert any("made by code version 0.2.0" in s and "cubic" in s for s in log), log
+    assert json.loads((work / "dataset.v0.2.0" / "manifest.json").read_text())[
+        "code_version"] == "0.2.0"
+    assert not any("dataset: done before" in s or "train: done before" in s for s in log)
+    assert load_model("example-site").meta["dataset"]["code_version"] == highfi.__version__
     # a bad soil file fails before anything is written
     bad = tmp_path / "bad.toml"
     bad.write_text('id = "x"\nname = "x"\n[[layer]]\nyoungs_modulus_pa = -1\n')
