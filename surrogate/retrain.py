@@ -235,7 +235,6 @@ def _set_aside_older_dataset(ctx: RetrainContext) -> None:
     or reused (a set never mixes versions): move it to ``dataset.v<version>`` (nothing is
     deleted) and forget the dataset stage and those after it, so they run again."""
     import highfi
-
     from surrogate.dataset import MANIFEST, NOT_REUSABLE
 
     mpath = ctx.dataset_dir / MANIFEST

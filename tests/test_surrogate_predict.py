@@ -16,7 +16,6 @@ import pytest
 import torch
 
 import highfi
-
 from highfi.errors import InputError
 from highfi.road import Hump
 from highfi.scenario import DISTANCES_M, Scenario
