@@ -80,15 +80,14 @@ def main() -> None:
     from tqdm import tqdm
 
     from highfi.pipeline import run
-    from highfi.road import Hump
-    from highfi.scenario import Scenario
     from surrogate import domain
-    from surrogate.dataset import arrays, load_dataset
+    from surrogate.dataset import arrays, load_dataset, result_row, scenarios_from_arrays
 
     hs = sorted((float(h) for h in args.hs.split(",")), reverse=True)
     df = load_dataset(args.data)
     shape_idx, cont, _ = arrays(df)
     pick = np.random.default_rng(args.seed).choice(len(df), args.n, replace=False)
+    scenarios = scenarios_from_arrays(shape_idx[pick], cont[pick])
     groups = {"yz": [j for j, c in enumerate(domain.OUTPUT_COLUMNS) if "_y_" in c or "_z_" in c],
               "x": [j for j, c in enumerate(domain.OUTPUT_COLUMNS) if "_x_" in c]}
     out = {}
@@ -96,15 +95,9 @@ def main() -> None:
     for h in hs:
         gf = green_at(h, Path(args.cache).expanduser())
         for spreading in ("linear", "cubic"):
-            rows = []
-            for k in tqdm(pick, desc=f"h = {h:.4g} m, {spreading}", leave=False):
-                s = Scenario(Hump(domain.SHAPES[shape_idx[k]], *cont[k][:2]), cont[k][2],
-                             cont[k][3])
-                r = run(s, green=gf, spreading=spreading)
-                rows.append(np.concatenate([np.ravel([getattr(r, f"{ind}_m_s")[c]
-                                                      for c in domain.OUT_COMPONENTS])
-                                            for ind in ("ppv", "kbf_max")]))
-            out[(h, spreading)] = np.asarray(rows)
+            out[(h, spreading)] = np.array([
+                result_row(run(s, green=gf, spreading=spreading))
+                for s in tqdm(scenarios, desc=f"h = {h:.4g} m, {spreading}", leave=False)])
     ref_key = (hs[-1], "cubic")
     doc = {"reference": f"h = {hs[-1]:.4g} m, cubic", "n_scenarios": args.n,
            "data": args.data, "seed": args.seed, "hs_m": hs,

@@ -37,7 +37,7 @@ from highfi.scenario import Scenario
 from highfi.vehicle import get_vehicle
 from surrogate import domain
 from surrogate.config import TrainConfig
-from surrogate.dataset import arrays, load_dataset
+from surrogate.dataset import arrays, load_dataset, result_row
 from surrogate.predict import load_model
 from surrogate.train import fit, split_frame
 
@@ -136,10 +136,7 @@ def main() -> None:
                 # the 0.1.0 defect, docs/ground.md section 10): half-sine 143 mm x 5.89 m
                 ("slow speed 10.5-10.6 km/h", np.linspace(10.5, 10.6, 21),
                  lambda u: Scenario(Hump("half-sine", 0.143, 5.89), u / 3.6, 3.88))):
-            logs = np.array([np.log(np.concatenate(
-                [np.concatenate([r.ppv_m_s[c] for c in domain.OUT_COMPONENTS]),
-                 np.concatenate([r.kbf_max_m_s[c] for c in domain.OUT_COMPONENTS])]))
-                for r in (run(make(u), green=gf) for u in values)])
+            logs = np.log([result_row(run(make(u), green=gf)) for u in values])
             u = (values - values.mean()) / np.ptp(values)
             basis = np.vander(u, 4)
             coef, *_ = np.linalg.lstsq(basis, logs, rcond=None)

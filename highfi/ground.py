@@ -850,12 +850,10 @@ def _line_weights(xn: np.ndarray, xp: float, patch: float,
             return np.zeros(0, np.int64), np.zeros(0)
         i = int(np.clip(np.searchsorted(xn, xp, side="right") - 1, 0, len(xn) - 2))
         if spreading == "cubic" and 1 <= i <= len(xn) - 3:
-            lo, hi = i - 1, i + 3
-            step = np.diff(xn[lo:hi])
+            step = np.diff(xn[i - 1:i + 3])
             if np.allclose(step, step[0], rtol=1e-9):  # a uniform stretch of the line
-                idx, w = spreading_weights(np.array([(xp - xn[lo]) / step[0]]), 4, "cubic")
-                # the four-node stencil of the 4-node sub-line is its interior segment 1
-                return lo + idx[0], w[0]
+                return (np.arange(i - 1, i + 3),
+                        keys_cubic((xp - xn[i - 1]) / step[0] - np.arange(4)))
         w = (xp - xn[i]) / (xn[i + 1] - xn[i])
         return np.array([i, i + 1]), np.array([1.0 - w, w])
     lo, hi = xp - 0.5 * patch, xp + 0.5 * patch

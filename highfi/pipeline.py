@@ -32,7 +32,6 @@ from highfi.green import (
     green_soil,
     load_green,
     superpose,
-    taper_weights,
     tapered_axle_forces,
 )
 from highfi.indicators import highpass, kbf_max, ppv
@@ -103,22 +102,6 @@ def _record_timing(wheelbase_m: float, speed_m_s: float, gf: GreenFunction
     """(time at which the front axle passes the hump, record duration), both s."""
     t_front = float(gf.meta["spec"]["mesh"]["x_range_m"][1]) / speed_m_s
     return t_front, max(MIN_DURATION_S, t_front + wheelbase_m / speed_m_s + TAIL_S)
-
-
-def record_ends_on_path(scenario: Scenario, gf: GreenFunction) -> bool:
-    """Whether an axle of the crossing is still on the load path (inside its taper's outer
-    end) at the last sample of the record: true for the slow crossings (below about
-    21 km/h on the production path of ducarne2017), whose record stops ``TAIL_S`` after the
-    rear axle left the hump. From the record's timing alone, without the vehicle run; the
-    same sample times and positions as :func:`scenario_loads`."""
-    wheelbase = get_vehicle(scenario.vehicle).wheelbase_m
-    v = scenario.speed_m_s
-    t_front, duration = _record_timing(wheelbase, v, gf)
-    t_end = int(round(duration / gf.dt_s)) * gf.dt_s  # simulate's last sample
-    x_front = v * (t_end - t_front)
-    half = float(gf.meta["spec"]["mesh"]["x_range_m"][1])
-    return bool(np.any(taper_weights(np.array([x_front, x_front - wheelbase]), half,
-                                     gf.taper_m) > 0))
 
 
 def band_limit(v: np.ndarray, dt_s: float, f_max_hz: float) -> np.ndarray:

@@ -192,8 +192,10 @@ def runner_name(runner) -> str:
                or type(runner).__qualname__)
 
 
-def _result_row(result: Result, scenario_index: int) -> np.ndarray:
-    """The 184 outputs (m/s) of one result, checked."""
+def result_row(result: Result, scenario_index: int = -1) -> np.ndarray:
+    """The 184 outputs (m/s) of one result in the order of
+    :data:`surrogate.domain.OUTPUT_COLUMNS`, checked (``scenario_index`` names it in
+    errors)."""
     if not isinstance(result, Result):
         raise TypeError(f"runner returned {type(result).__name__} for scenario "
                         f"{scenario_index}; expected highfi.Result")
@@ -220,7 +222,7 @@ def run_shard(runner, scenarios: list[Scenario], start: int, indices=None
     rows, errors = [], []
     for i, s in enumerate(scenarios):
         try:
-            rows.append(_result_row(runner(s), start + i if indices is None else indices[i]))
+            rows.append(result_row(runner(s), start + i if indices is None else indices[i]))
             errors.append("")
         except Exception as exc:  # noqa: BLE001 - recorded, reported, retried on resume
             rows.append(np.full(domain.N_OUTPUTS, np.nan))
@@ -690,8 +692,7 @@ def changed_since(code_version: str, runner=None, soil_id: str = "ducarne2017",
     - the same version: nothing changed;
     - 0.1.0 and 0.2.0 (full solver): every scenario changed in 0.3.0 (the cubic spreading
       of the loads on the path nodes). The 0.1.0 -> 0.2.0 rule was: the scenarios whose
-      record ends with an axle load on the load path
-      (:func:`highfi.pipeline.record_ends_on_path`).
+      record ends with an axle load on the load path (docs/ground.md section 10).
     """
     if code_version == highfi.__version__:
         return (lambda shape_idx, cont: np.zeros(len(shape_idx), dtype=bool)), \
@@ -746,7 +747,7 @@ def _reusable_rows(src: Path, out: Path, manifest: dict, shape_idx, cont, runner
     for j in picks:
         sc = scenarios_from_arrays(s_old[j:j + 1], c_old[j:j + 1], soil=manifest["soil"],
                                    vehicle=manifest["vehicle"])[0]
-        now = _result_row(runner(sc), int(idx[j])).astype(OUTPUT_DTYPE)
+        now = result_row(runner(sc), int(idx[j])).astype(OUTPUT_DTYPE)
         if not np.array_equal(now, y_old[j].astype(OUTPUT_DTYPE)):
             worst = float(np.max(np.abs(now / y_old[j] - 1)))
             raise InputError(f"reuse = {str(src)!r}: scenario {int(idx[j])} was to be copied, "

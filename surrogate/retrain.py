@@ -235,12 +235,11 @@ def _set_aside_older_dataset(ctx: RetrainContext) -> None:
     or reused (a set never mixes versions): move it to ``dataset.v<version>`` (nothing is
     deleted) and forget the dataset stage and those after it, so they run again."""
     import highfi
-    from surrogate.dataset import MANIFEST, NOT_REUSABLE
+    from surrogate.dataset import NOT_REUSABLE, read_manifest
 
-    mpath = ctx.dataset_dir / MANIFEST
     try:
-        made_by = json.loads(mpath.read_text(encoding="utf-8")).get("code_version")
-    except (OSError, ValueError, AttributeError):
+        made_by = read_manifest(ctx.dataset_dir).get("code_version")
+    except InputError:  # no set yet, or not one: the dataset stage deals with it
         return
     if made_by in (None, highfi.__version__):
         return

@@ -193,35 +193,3 @@ def test_cli_run_json_and_bad_input(data_env, tmp_path):
                   spreading=spreading)
         np.testing.assert_allclose(docs[spreading], 1e3 * ref.ppv_m_s["max"], rtol=1e-4)
     assert np.abs(docs["cubic"] / docs["linear"] - 1).max() > 1e-3  # the flag does something
-
-
-def test_record_ends_on_path_from_the_timing_alone():
-    """Whether an axle is still on the load path at the record's end (the slow crossings,
-    which superpose convolves over the whole band; the 0.1.0 -> 0.2.0 reuse rule): from
-    the record's timing, against the nodal forces of the actual vehicle run on the
-    production path (|x| <= 12 m, 3 m taper), over speeds on both sides of where the last
-    axle leaves the path at the record's end (about 20.9 km/h). Since 0.3.0 every
-    scenario of an older set changed, so no rule is offered for 0.1.0 or 0.2.0."""
-    from pathlib import Path
-
-    from highfi import pipeline
-    from highfi.green import load_green, path_nodal_forces, tapered_axle_forces
-    from surrogate.dataset import NOT_REUSABLE, HighfiRunner, changed_since
-
-    path = Path(pipeline.__file__).resolve().parents[1] / "data/green/ducarne2017/green.npz"
-    gf = load_green(path)
-    half = gf.meta["spec"]["mesh"]["x_range_m"][1]
-    speeds_kmh = np.concatenate([np.linspace(10, 70, 13), np.linspace(20, 22, 9)])
-    expected, got = [], []
-    for kmh in speeds_kmh:
-        sc = Scenario(Hump("watts", 0.05, 2.0), kmh / 3.6, 1.0)
-        loads = pipeline.scenario_loads(sc, gf)
-        f = path_nodal_forces(gf.path_x_m, loads.x_m,
-                              tapered_axle_forces(loads.x_m, loads.force_n, half, gf.taper_m))
-        expected.append(bool(np.any(f[:, -1] != 0)))
-        got.append(pipeline.record_ends_on_path(sc, gf))
-    assert got == expected
-    assert 5 <= sum(got) <= len(got) - 5  # both kinds occur
-    for old in ("0.1.0", "0.2.0"):
-        assert changed_since(old, HighfiRunner(green=str(path))) is None
-        assert "cubic" in NOT_REUSABLE[old]

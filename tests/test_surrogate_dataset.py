@@ -473,9 +473,9 @@ def _slow(shape_idx, cont):
     return cont[:, 2] < SLOW_M_S
 
 
-def _old_set(path, monkeypatch, n=120):
+def _old_set(path, monkeypatch, n=120, version="0.0.1"):
     with monkeypatch.context() as mp:  # made by an older code version
-        mp.setattr(highfi, "__version__", "0.0.1")
+        mp.setattr(highfi, "__version__", version)
         generate(path, n=n, seed=5, runner=ToyRunner(), progress=False, shard_size=20)
     return path
 
@@ -525,3 +525,7 @@ def test_reuse_refuses_what_it_cannot_copy(tmp_path, monkeypatch):
         generate(tmp_path / "a", n=120, seed=6, reuse=old, changed=_slow, **kw)
     with pytest.raises(InputError, match="code version '0.0.1'.*no rule"):
         generate(tmp_path / "b", n=120, seed=5, reuse=old, **kw)  # toy runner: no rule
+    # a set of 0.2.0 is refused with the reason: every scenario changed in 0.3.0
+    v020 = _old_set(tmp_path / "v020", monkeypatch, version="0.2.0")
+    with pytest.raises(InputError, match="code version '0.2.0'.*cubic kernel.*afresh"):
+        generate(tmp_path / "c", n=120, seed=5, reuse=v020, **kw)
