@@ -43,7 +43,7 @@ def run_run(args: argparse.Namespace) -> int:
     hist = None if args.history is None else [args.history]
     progress = _tqdm_progress("direct FE run") if args.method == "direct" else None
     result = run(scenario, args.method, histories_at_m=hist, progress=progress,
-                 spreading=args.spreading)
+                 spreading=args.spreading, integrator=args.integrator)
     if args.json:
         print(json.dumps(result.to_dict(), indent=2))
     if args.csv:
@@ -77,6 +77,9 @@ def add_parser(sub) -> None:
     p.add_argument("--spreading", default="cubic", choices=("cubic", "linear"),
                    help="how an axle load is spread on the path nodes: cubic (Keys' kernel, "
                         "from 0.3.0) or linear (the shape functions, 0.2.0 and earlier)")
+    p.add_argument("--integrator", default="dop853", choices=("dop853", "foh"),
+                   help="the vehicle's time integrator: dop853 (adaptive Runge-Kutta, default) "
+                        "or foh (exact for the piecewise-linear model, faster)")
     p.add_argument("--json", action="store_true", help="print the result document (JSON)")
     p.add_argument("--csv", default=None, help="write the indicators table (mm/s) to CSV")
     p.add_argument("--plot", default=None, help="PNG of PPV and KB_F,max versus distance")

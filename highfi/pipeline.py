@@ -82,19 +82,23 @@ def get_green(soil: str | Path | GreenFunction) -> GreenFunction:
     return _load_green_cached(str(p.resolve()), p.stat().st_mtime_ns)
 
 
-def scenario_loads(scenario: Scenario, gf: GreenFunction, *, linear_vehicle: bool = False):
+def scenario_loads(scenario: Scenario, gf: GreenFunction, *, linear_vehicle: bool = False,
+                   integrator: str = "dop853"):
     """Axle loads of the scenario on the Green's function's time grid.
 
     The front axle starts at the path end x = -P (the rear axle further back), so every
     load enters the path through its taper; the record lasts until ``TAIL_S`` after the
     rear axle has crossed the hump, and at least ``MIN_DURATION_S``. ``linear_vehicle``:
     the linear vehicle model, whose tyres may pull (:func:`highfi.vehicle.simulate_linear`:
-    the same loads unless a wheel lifts off)."""
+    the same loads unless a wheel lifts off). ``integrator``: that of
+    :func:`highfi.vehicle.simulate` ("dop853", the default, or "foh")."""
     vehicle = get_vehicle(scenario.vehicle)
     t_front, duration = _record_timing(vehicle.wheelbase_m, scenario.speed_m_s, gf)
-    return (simulate_linear if linear_vehicle else simulate)(
-        vehicle, scenario.hump, scenario.speed_m_s, tyre_factor=scenario.tyre_factor,
-        contact=scenario.contact, duration_s=duration, dt_s=gf.dt_s, front_at_hump_s=t_front)
+    kw = dict(tyre_factor=scenario.tyre_factor, contact=scenario.contact, duration_s=duration,
+              dt_s=gf.dt_s, front_at_hump_s=t_front)
+    if linear_vehicle:
+        return simulate_linear(vehicle, scenario.hump, scenario.speed_m_s, **kw)
+    return simulate(vehicle, scenario.hump, scenario.speed_m_s, integrator=integrator, **kw)
 
 
 def _record_timing(wheelbase_m: float, speed_m_s: float, gf: GreenFunction
@@ -151,11 +155,28 @@ def _direct_velocity(gf: GreenFunction, loads, forces, progress, spreading: str 
     return resp.velocity_m_s
 
 
+def free_field_velocity(gf: GreenFunction, loads, method: str = "green", *,
+                        progress: Callable[[int, int], None] | None = None,
+                        spreading: str | None = None) -> np.ndarray:
+    """The band-limited, high-passed free-field velocity (3, n_dist, nt) m/s of the axle
+    loads ``loads`` (on ``gf``'s time grid, :func:`scenario_loads`): the ground stage of
+    :func:`run`, by superposition ("green") or the direct FE run ("direct")."""
+    half = float(gf.meta["spec"]["mesh"]["x_range_m"][1])
+    forces = tapered_axle_forces(loads.x_m, loads.force_n, half, gf.taper_m)
+    if method == "green":
+        v = superpose(gf, loads.x_m, forces, f_cut_hz=F_CUT_FACTOR * gf.f_max_hz,
+                      spreading=spreading)
+    else:
+        v = _direct_velocity(gf, loads, forces, progress, spreading)
+    return postprocess(v, gf.dt_s, gf.f_max_hz)
+
+
 def run(scenario: Scenario, method: str = "green", *,
         green: str | Path | GreenFunction | None = None,
         histories_at_m=None,
         progress: Callable[[int, int], None] | None = None,
-        linear_vehicle: bool = False, spreading: str | None = None) -> Result:
+        linear_vehicle: bool = False, spreading: str | None = None,
+        integrator: str = "dop853") -> Result:
     """Full-solver result of one scenario.
 
     ``method``: "green" (superposition of the stored Green's function) or "direct" (FE
@@ -166,7 +187,9 @@ def run(scenario: Scenario, method: str = "green", *,
     off (:func:`scenario_loads`), a reference for how much the lift-off changes.
     ``spreading``: how an axle load between two path nodes is spread on them (None: the
     default, "cubic" from 0.3.0; "linear" is what 0.2.0 and earlier did,
-    :func:`highfi.ground.spreading_weights`).
+    :func:`highfi.ground.spreading_weights`). ``integrator``: the vehicle's time integrator,
+    "dop853" (the default, what the training sets use) or "foh" (exact for the
+    piecewise-linear model, faster; :func:`highfi.vehicle.simulate`).
     """
     check_choice("method", method, METHODS)
     if not isinstance(scenario, Scenario):
@@ -175,15 +198,8 @@ def run(scenario: Scenario, method: str = "green", *,
     if green is None and gf.soil_id != scenario.soil:
         raise InputError(f"Green's function is of soil {gf.soil_id!r}, scenario asks for"
                          f" {scenario.soil!r}")
-    loads = scenario_loads(scenario, gf, linear_vehicle=linear_vehicle)
-    half = float(gf.meta["spec"]["mesh"]["x_range_m"][1])
-    forces = tapered_axle_forces(loads.x_m, loads.force_n, half, gf.taper_m)
-    if method == "green":
-        v = superpose(gf, loads.x_m, forces, f_cut_hz=F_CUT_FACTOR * gf.f_max_hz,
-                      spreading=spreading)
-    else:
-        v = _direct_velocity(gf, loads, forces, progress, spreading)
-    v = postprocess(v, gf.dt_s, gf.f_max_hz)
+    loads = scenario_loads(scenario, gf, linear_vehicle=linear_vehicle, integrator=integrator)
+    v = free_field_velocity(gf, loads, method, progress=progress, spreading=spreading)
     ppv_c, kbf_c = indicators_from_velocity(*decimated(v, gf.dt_s, gf.f_max_hz))
     hist = None
     if histories_at_m is not None:

@@ -32,9 +32,11 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 import scipy.fft as sfft
+import scipy.linalg as sla
 from scipy.integrate import solve_ivp
+from scipy.signal import lfilter
 
-from highfi.errors import InputError, check_range
+from highfi.errors import InputError, check_choice, check_range
 from highfi.road import Hump
 from highfi.tyre import EffectiveProfile, effective_profile, flat_contact_length_m
 
@@ -42,6 +44,12 @@ G = 9.81  # m/s^2
 
 SPEED_RANGE_M_S = (0.5, 40.0)  # 1.8-144 km/h: a quasi-static crawl to motorway speed
 TYRE_FACTOR_RANGE = (0.1, 20.0)
+# Time integrators of :func:`simulate`: scipy's adaptive DOP853 on the right-hand side, or
+# the exact solution of the piecewise-linear model for an input linear over each sub-step
+# (first-order hold), mode by mode between contact switches (:func:`_integrate_foh`).
+INTEGRATORS = ("dop853", "foh")
+FOH_SUBSTEPS_PER_CELL = 8  # foh: the axles move at most 1/8 of the profile's grid a sub-step
+_FOH_CHUNK = 4096  # foh: sub-steps propagated at once between two checks of the contact
 
 
 @dataclass(frozen=True)
@@ -284,6 +292,156 @@ def _crossing(vehicle: Vehicle, hump: Hump, speed_m_s: float, tyre_factor: float
     return v, profiles, speed, -speed * t_hump, t, dt
 
 
+def _mode_matrices(v: Vehicle, in_contact: tuple[bool, bool]):
+    """A (8, 8), B (8, 5) of y' = A y + B u, y = [q, q'], u = [w_f, w_r, w_f', w_r', 1],
+    while the axles with ``in_contact[i]`` touch the road and the others fly (their contact
+    force is zero: P_i - P_i,static = -P_i,static, the last column of B)."""
+    m, c, k, b_k, b_c = _linear_matrices(v)
+    g = np.zeros(4)
+    for i, axle in enumerate(v.axles):
+        if not in_contact[i]:
+            k[2 + i, 2 + i] -= axle.tyre_stiffness_n_m
+            c[2 + i, 2 + i] -= axle.tyre_damping_n_s_m
+            b_k[2 + i, i] = b_c[2 + i, i] = 0.0
+            g[2 + i] = -v.static_axle_loads_n[i]
+    m_inv = np.diag(1.0 / np.diag(m))
+    a = np.zeros((8, 8))
+    a[:4, 4:] = np.eye(4)
+    a[4:, :4] = -m_inv @ k
+    a[4:, 4:] = -m_inv @ c
+    b = np.zeros((8, 5))
+    b[4:, 0:2] = m_inv @ b_k
+    b[4:, 2:4] = m_inv @ b_c
+    b[4:, 4] = m_inv @ g
+    return a, b
+
+
+def _foh_step(a: np.ndarray, b: np.ndarray, h: float):
+    """(Phi, G0, G1) with y(h) = Phi y(0) + G0 u(0) + G1 u(h), exact for y' = A y + B u
+    and u linear over [0, h] (one matrix exponential of the augmented system)."""
+    n, r = b.shape
+    aug = np.zeros((n + 2 * r, n + 2 * r))
+    aug[:n, :n] = a * h
+    aug[:n, n:n + r] = b * h
+    aug[n:n + r, n + r:] = np.eye(r)
+    e = sla.expm(aug)
+    return e[:n, :n], e[:n, n:n + r] - e[:n, n + r:], e[:n, n + r:]
+
+
+def _linear_recurrence(phi_schur, y0: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """y_{j+1} = Phi y_j + f_j for j = 0..n-1: the states y_1..y_n (n, 8).
+
+    ``phi_schur`` = (T, Z), the complex Schur form Phi = Z T Z^H: the triangular recurrence
+    is solved one component at a time from the last, each a first-order filter (lfilter);
+    exact also where Phi is defective (a flying wheel leaves a rigid-body mode)."""
+    t_mat, z = phi_schur
+    ft = (f @ z.conj()).T  # (8, n): Z^H f_j
+    d, n = ft.shape
+    eta = np.empty((d, n + 1), dtype=complex)  # eta_0..eta_n, one row per component
+    eta[:, 0] = z.conj().T @ y0
+    for i in range(d - 1, -1, -1):
+        x = ft[i] + t_mat[i, i + 1:] @ eta[i + 1:, :-1]  # coupling to the rows solved
+        lam = t_mat[i, i]
+        eta[i, 1:] = lfilter([1.0], [1.0, -lam], x, zi=[lam * eta[i, 0]])[0]
+    return (z @ eta[:, 1:]).real.T
+
+
+def _integrate_foh(v: Vehicle, profiles, speed: float, x0_front: float, t: np.ndarray,
+                   y0: np.ndarray) -> np.ndarray:
+    """The states (8, nt) at the times ``t`` (uniform from 0): the exact solution of the
+    piecewise-linear model for the profile input sampled every sub-step and linear in
+    between, switching the contact mode where an axle's contact force crosses zero.
+
+    While an axle is on its profile, the output step dt is cut into n sub-steps so that the
+    axles move at most 1/``FOH_SUBSTEPS_PER_CELL`` of the profile grid in one (the input's
+    sampling error is O(h^2); 1/8 puts it below that of the DOP853 run). On the flat road
+    the input is constant and one step is dt. A chunk of steps is propagated in the current
+    mode at once; at the first step where a contact force has the wrong sign, the crossing
+    is placed by linear interpolation of that force within the step, the state is
+    propagated exactly to it, and the rest of the step is done in the new mode."""
+    dt = float(t[1] - t[0])
+    dx = min(float(p.x_m[1] - p.x_m[0]) for p in profiles)
+    n_sub = max(1, math.ceil(dt * speed * FOH_SUBSTEPS_PER_CELL / dx))
+    offsets = (0.0, -v.wheelbase_m)
+    # output step j (t_j -> t_j+1) is "on the obstacle" if an axle is on its profile in it
+    on = np.zeros(t.size - 1, dtype=bool)
+    for prof, offset in zip(profiles, offsets, strict=True):
+        x = x0_front + offset + speed * t
+        on |= (x[1:] >= prof.x_m[0]) & (x[:-1] <= prof.x_m[-1])
+    cuts = np.flatnonzero(np.diff(on.astype(np.int8))) + 1
+    runs = np.split(np.arange(t.size - 1), cuts)
+    p_static = np.asarray(v.static_axle_loads_n)
+    k_t = np.array([ax.tyre_stiffness_n_m for ax in v.axles])
+    c_t = np.array([ax.tyre_damping_n_s_m for ax in v.axles])
+
+    def law(y, uu):
+        """The contact force before the max(0, .) of each axle, (..., 2) N."""
+        return p_static + k_t * (uu[..., 0:2] - y[..., 2:4]) + c_t * (uu[..., 2:4] - y[..., 6:8])
+
+    systems: dict = {}
+    steps: dict = {}
+
+    def step_of(mode, h):
+        if mode not in systems:
+            systems[mode] = _mode_matrices(v, mode)
+        if (mode, h) not in steps:
+            phi, g0, g1 = _foh_step(*systems[mode], h)
+            steps[mode, h] = (g0, g1, sla.schur(phi, output="complex"))
+        return steps[mode, h]
+
+    y_out = np.empty((t.size, 8))
+    y_out[0] = y = np.asarray(y0, dtype=float)
+    for run in runs:
+        m = n_sub if on[run[0]] else 1
+        h = dt / m
+        tau = t[run[0]] + np.arange(run.size * m + 1) * h
+        u = np.zeros((tau.size, 5))
+        u[:, 4] = 1.0
+        if m > 1:
+            for i, offset in enumerate(offsets):
+                x = x0_front + offset + speed * tau
+                u[:, i] = np.interp(x, profiles[i].x_m, profiles[i].w_m, left=0.0, right=0.0)
+                u[:, 2 + i] = speed * np.interp(x, profiles[i].x_m, profiles[i].dw_dx,
+                                                left=0.0, right=0.0)
+        ys = np.empty((tau.size, 8))
+        ys[0] = y
+        k, n = 0, tau.size
+        mode = tuple(bool(e > 0) for e in law(y, u[0]))
+        while k < n - 1:
+            g0, g1, schur = step_of(mode, h)
+            stop = min(n - 1, k + _FOH_CHUNK)
+            chunk = _linear_recurrence(schur, ys[k], u[k:stop] @ g0.T + u[k + 1:stop + 1] @ g1.T)
+            e = law(chunk, u[k + 1:stop + 1])
+            wrong = np.flatnonzero(((e > 0) != np.array(mode)).any(axis=1))
+            if wrong.size == 0:
+                ys[k + 1:stop + 1] = chunk
+                k = stop
+                continue
+            s = int(wrong[0])  # step k + s -> k + s + 1 crosses a switch
+            ys[k + 1:k + 1 + s] = chunk[:s]
+            k += s
+            e0, e1 = law(ys[k], u[k]), e[s]
+            frac = [(e0[i] / (e0[i] - e1[i]), i) for i in range(2)
+                    if (e1[i] > 0) != mode[i] and e0[i] != e1[i]]
+            r, i = min(frac) if frac else (1.0, 0)
+            r = min(max(r, 0.0), 1.0) * h
+            u_r = u[k] + (u[k + 1] - u[k]) * (r / h)
+            ya = ys[k]
+            if r > 0.0:
+                phi_r, g0_r, g1_r = _foh_step(*systems[mode], r)
+                ya = phi_r @ ya + g0_r @ u[k] + g1_r @ u_r
+            mode = (not mode[0], mode[1]) if i == 0 else (mode[0], not mode[1])
+            if mode not in systems:
+                systems[mode] = _mode_matrices(v, mode)
+            phi_n, g0_n, g1_n = _foh_step(*systems[mode], h - r)
+            k += 1
+            ys[k] = phi_n @ ya + g0_n @ u_r + g1_n @ u[k]
+            mode = tuple(bool(e > 0) for e in law(ys[k], u[k]))
+        y_out[run + 1] = ys[m::m]
+        y = ys[-1]
+    return y_out.T
+
+
 def simulate(
     vehicle: Vehicle,
     hump: Hump,
@@ -296,6 +454,7 @@ def simulate(
     front_at_hump_s: float = 1.0,
     q0: np.ndarray | None = None,
     rtol: float = 1e-5,
+    integrator: str = "dop853",
 ) -> AxleLoads:
     """Drive ``vehicle`` over ``hump`` at constant ``speed_m_s`` and return its axle loads.
 
@@ -303,7 +462,13 @@ def simulate(
     in static equilibrium (or from the state ``q0`` = [q, dq/dt], 8 values) and the output
     is sampled every ``dt_s`` over ``duration_s``. The tyre stiffness is multiplied by
     ``tyre_factor``; ``contact`` is "radial" (enveloping) or "point".
+
+    ``integrator``: "dop853" (scipy's adaptive Runge-Kutta to ``rtol``, the production
+    default) or "foh" (the exact solution of the piecewise-linear model for the profile
+    sampled every sub-step, :func:`_integrate_foh`; ``rtol`` unused): the same loads to
+    about 1e-4 of the static load, several times faster.
     """
+    integrator = check_choice("integrator", integrator, INTEGRATORS)
     v, profiles, speed, x0_front, t, dt = _crossing(vehicle, hump, speed_m_s, tyre_factor,
                                                     contact, duration_s, dt_s, front_at_hump_s)
     statics = v.static_axle_loads_n
@@ -312,6 +477,9 @@ def simulate(
     y0 = np.zeros(8) if q0 is None else np.asarray(q0, dtype=float)
     if y0.shape != (8,):
         raise InputError(f"q0 must have 8 values ([q, dq/dt]); got shape {y0.shape}")
+    if integrator == "foh":
+        y = _integrate_foh(v, profiles, speed, x0_front, t, y0)
+        return _axle_loads(v, profiles, speed, x0_front, t, y, forces)
     # The road input is only piecewise smooth: while an axle is on the obstacle the step is
     # bounded by the time the tyre takes to cross a tenth of its contact patch, so that no
     # profile feature is stepped over; on the flat road the motion is a free vibration.
@@ -329,6 +497,12 @@ def simulate(
         if k.any():  # a short segment may fall between two output samples
             y[:, k] = sol.sol(t[k])
         y_start = sol.y[:, -1]
+    return _axle_loads(v, profiles, speed, x0_front, t, y, forces)
+
+
+def _axle_loads(v: Vehicle, profiles, speed: float, x0_front: float, t: np.ndarray,
+                y: np.ndarray, forces) -> AxleLoads:
+    """The axle loads of the states ``y`` (8, nt) at the times ``t``."""
     force = np.vstack(forces(t, y)[1])
     x = np.vstack([x0_front + speed * t, x0_front - v.wheelbase_m + speed * t])
     road = np.vstack([profiles[i].height(x[i]) for i in range(2)])

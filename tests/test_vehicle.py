@@ -229,3 +229,70 @@ def test_coarse_output_grid_with_short_obstacle_segment():
     coarse = simulate(VOLVO_FL6, hump, 35.0, dt_s=0.05, duration_s=2.0, front_at_hump_s=0.52)
     fine = simulate(VOLVO_FL6, hump, 35.0, dt_s=0.001, duration_s=2.0, front_at_hump_s=0.52)
     np.testing.assert_allclose(coarse.force_n, fine.force_n[:, ::50], rtol=1e-3, atol=50.0)
+
+
+# ------------------------------------------------------------- the "foh" integrator
+
+@pytest.mark.parametrize("shape, h, length, kmh, tf", [
+    ("flat-top", 0.05, 2.0, 20, 1.0), ("half-sine", 0.08, 4.0, 40, 2.0),
+    ("watts", 0.06, 3.6, 25, 3.0)])
+def test_foh_integrator_equals_the_frequency_domain_solution_in_contact(shape, h, length,
+                                                                        kmh, tf):
+    """While both wheels keep contact the piecewise-linear model is linear: the mode-by-mode
+    exact integration and the complex frequency response solve it independently."""
+    hump = Hump(shape, h, length)
+    kw = dict(tyre_factor=tf, duration_s=5.0, dt_s=0.002, front_at_hump_s=1.5)
+    foh = simulate(VOLVO_FL6, hump, kmh * KMH, integrator="foh", **kw)
+    lin = simulate_linear(VOLVO_FL6, hump, kmh * KMH, **kw)
+    static = np.asarray(VOLVO_FL6.static_axle_loads_n)[:, None]
+    assert foh.force_n.min() > 0.2 * static.min()
+    dyn = np.abs(foh.force_n - static).max()
+    assert np.abs(lin.force_n - foh.force_n).max() < 2e-4 * dyn   # seen: 1.2e-5 to 6.5e-5
+    assert np.abs(lin.q - foh.q).max() < 5e-5 * np.abs(foh.q).max()  # seen: 1e-6 to 1e-5
+    np.testing.assert_array_equal(lin.road_m, foh.road_m)
+
+
+def test_foh_free_vibration_is_the_mode_shape_times_a_cosine():
+    """On the flat road the input is constant, so the foh steps are exact: an undamped
+    disturbance along a mode vector is that vector times cos(omega t) to rounding."""
+    v = VOLVO_FL6.without_damping()
+    m = np.diag([9000.0, 35_000.0, 400.0, 600.0])
+    from highfi.vehicle import _linear_matrices
+    k = _linear_matrices(v)[2]
+    w2, modes = eigh(k, m)
+    for j in (0, 3):  # the slowest body mode and the fastest axle hop
+        mode = modes[:, j] / np.max(np.abs(modes[:, j])) * 0.005
+        loads = simulate(v, FLAT_TOP, 10 * KMH, front_at_hump_s=100.0, duration_s=4.0,
+                         q0=np.concatenate([mode, np.zeros(4)]), integrator="foh")
+        expected = mode[:, None] * np.cos(np.sqrt(w2[j]) * loads.t_s)[None, :]
+        np.testing.assert_allclose(loads.q, expected, atol=1e-11)
+
+
+@pytest.mark.parametrize("hump, kmh, tf", [
+    (Hump("half-sine", 0.126, 2.83), 20.5, 3.78),  # the rear wheel just flies (grazing)
+    (Hump("watts", 0.192, 3.65), 22.9, 3.84)])     # one wheel flies twice
+def test_foh_converges_at_second_order_where_a_wheel_lifts_off(monkeypatch, hump, kmh, tf):
+    """Against DOP853 at rtol 1e-11: the foh error comes from sampling the profile input
+    every sub-step, so it falls as the square of the sub-step; at the default sub-step it
+    is below the production DOP853 run's (rtol 1e-5)."""
+    import highfi.vehicle as hv
+
+    kw = dict(tyre_factor=tf, duration_s=4.0, dt_s=0.002, front_at_hump_s=1.0)
+    ref = simulate(VOLVO_FL6, hump, kmh * KMH, rtol=1e-11, **kw)
+    assert ref.force_n.min() == 0.0  # a wheel lifts off
+    static = max(VOLVO_FL6.static_axle_loads_n)
+    err = {}
+    for n in (2, 4, 8):
+        monkeypatch.setattr(hv, "FOH_SUBSTEPS_PER_CELL", n)
+        foh = simulate(VOLVO_FL6, hump, kmh * KMH, integrator="foh", **kw)
+        err[n] = np.abs(foh.force_n - ref.force_n).max() / static
+        assert foh.force_n.min() == 0.0 and np.all(foh.force_n >= 0)
+    rates = [math.log2(err[2] / err[4]), math.log2(err[4] / err[8])]
+    assert min(rates) > 1.5, rates  # seen: 1.6-2.0
+    dop = simulate(VOLVO_FL6, hump, kmh * KMH, **kw)
+    assert err[8] < 0.5 * np.abs(dop.force_n - ref.force_n).max() / static  # seen: 0.06-0.2
+
+
+def test_unknown_integrator_is_refused():
+    with pytest.raises(InputError, match="integrator.*rk4.*dop853"):
+        simulate(VOLVO_FL6, FLAT_TOP, 8.0, integrator="rk4")
