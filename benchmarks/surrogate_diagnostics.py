@@ -2,6 +2,7 @@
 
 Run: python benchmarks/surrogate_diagnostics.py [--model data/models/ducarne2017]
          [--data data/datasets/ducarne2017] [--learning-curve] [--smoothness] [--no-lift-off]
+         [--margin]
          [--out FILE.json]
 
 Prints, for the registered model and its training set:
@@ -20,7 +21,13 @@ Prints, for the registered model and its training set:
    would show there, and would bound what any surrogate can reach;
 5. (always) the app's fallback: with the app's default threshold on the ensemble spread
    (planner.core.DEFAULT_MAX_UNCERTAINTY), twice and half of it, and none, the share of
-   test scenarios sent to the full solver and the error of the "max" curves on the rest.
+   test scenarios sent to the full solver and the error of the "max" curves on the rest;
+6. with --margin: the test error by the linear vehicle's lift-off margin d (the largest
+   drop of either contact force below its static value, over the static value, with tyres
+   that may pull: d >= 1 where the linear model would pull; ``simulate_linear``, about
+   0.2 s a scenario): median, p95 and the share of the "bad" cells (error above 5 %) in
+   each bin of d, and what routing a window of d around lift-off to the full solver
+   would leave.
 """
 
 from __future__ import annotations
@@ -75,6 +82,52 @@ def lift_off(model, shape_idx, cont, y, te, out: dict) -> None:
               f"p95 {100 * q:5.1f} %, worst column p95 {100 * w:5.1f} %")
 
 
+def linear_margin(shape: str, cont_row: np.ndarray, gf) -> float:
+    """Largest drop of either contact force below its static value, over the static value,
+    in the linear vehicle (d >= 1: the linear model pulls, so a wheel lifts off)."""
+    h, length, v, tf = cont_row
+    s = Scenario(Hump(shape, h, length), v, tf)
+    f = scenario_loads(s, gf, linear_vehicle=True).force_n
+    static = np.asarray(get_vehicle(s.vehicle).static_axle_loads_n)
+    return float(((static - f.min(axis=1)) / static).max())
+
+
+MARGIN_BINS = (0.0, 0.5, 0.8, 0.9, 1.0, 1.1, 1.3, 1.6, 2.0, 3.0, np.inf)
+BAD_CELL = 0.05  # a test cell "bad" above this relative error (the p95 target)
+
+
+def by_margin(model, shape_idx, cont, y, te, out: dict) -> None:
+    """Item 6: the test error by the linear lift-off margin, and routing around it."""
+    print("6. test error by the linear vehicle's lift-off margin d (1: a wheel just lifts off)")
+    gf = get_green(model.meta["soil"])
+    t0 = time.perf_counter()
+    d = np.array([linear_margin(domain.SHAPES[shape_idx[i]], cont[i], gf) for i in te])
+    rel = np.abs(model.predict_arrays(shape_idx[te], cont[te]).value_m_s / y[te] - 1)
+    bad = rel > BAD_CELL
+    out["margin"] = {"seconds": time.perf_counter() - t0, "bins": [], "routing": []}
+    print(f"   {'d':>11s} {'scenarios':>9s} {'median':>7s} {'p95':>6s} {'bad cells':>9s}")
+    for lo, hi in zip(MARGIN_BINS[:-1], MARGIN_BINS[1:], strict=True):
+        m = (d >= lo) & (d < hi)
+        if not m.any():
+            continue
+        row = {"lo": lo, "hi": hi, "n": int(m.sum()), "median": float(np.median(rel[m])),
+               "p95": float(np.quantile(rel[m], 0.95)),
+               "bad_cell_share": float(bad[m].sum() / max(bad.sum(), 1))}
+        out["margin"]["bins"].append(row)
+        print(f"   {lo:4.1f}-{hi:<6.1f} {row['n']:9d} {100 * row['median']:6.2f}% "
+              f"{100 * row['p95']:5.1f}% {100 * row['bad_cell_share']:8.1f}%")
+    for lo, hi in ((0.9, 1.3), (0.8, 1.6), (0.7, 2.5)):
+        sent = (d >= lo) & (d < hi)
+        kept = rel[~sent]
+        row = {"lo": lo, "hi": hi, "sent": float(sent.mean()),
+               "kept_worst_column_p95": float(np.quantile(kept, 0.95, axis=0).max()),
+               "kept_median": float(np.median(kept))}
+        out["margin"]["routing"].append(row)
+        print(f"   d in [{lo}, {hi}) to the full solver: {100 * row['sent']:.1f} % of the "
+              f"scenarios; the rest: median {100 * row['kept_median']:.2f} %, worst column "
+              f"p95 {100 * row['kept_worst_column_p95']:.1f} %")
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--model", default="data/models/ducarne2017")
@@ -83,6 +136,8 @@ def main() -> None:
     p.add_argument("--smoothness", action="store_true")
     p.add_argument("--no-lift-off", action="store_true",
                    help="skip item 2 (the vehicle model of every test scenario, ~15 min)")
+    p.add_argument("--margin", action="store_true",
+                   help="item 6: error by the linear lift-off margin (~0.2 s a test scenario)")
     p.add_argument("--out", default=None, help="write the figures as JSON here")
     args = p.parse_args()
     model = load_model(args.model)
@@ -169,6 +224,9 @@ def main() -> None:
               f"{100 * row['kept_p95']:.1f} %"
               + (f"; those sent would have had {100 * row['sent_median']:.2f} %"
                  if back.any() else ""))
+
+    if args.margin:
+        by_margin(model, shape_idx, cont, y, te, out)
 
     if args.out:
         with open(args.out, "w") as fh:
