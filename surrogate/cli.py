@@ -15,7 +15,7 @@ from pathlib import Path
 from highfi.cli import Parser, run_command
 from highfi.errors import check_range
 
-RUNNERS = ("highfi", "toy")
+RUNNERS = ("highfi", "highfi-foh", "toy")
 
 
 def _hidden(text: str) -> tuple[int, ...]:
@@ -34,6 +34,10 @@ def _runner(name: str):
         from surrogate.toy import ToyRunner
 
         return ToyRunner()
+    if name == "highfi-foh":
+        from surrogate.dataset import HighfiRunner
+
+        return HighfiRunner(integrator="foh")
     return None  # highfi.pipeline.run
 
 
@@ -49,7 +53,9 @@ def _add_generation(p) -> None:
                    help="dask scheduler address, e.g. tcp://10.0.0.5:8786 (default: a local"
                         " cluster of --jobs workers)")
     p.add_argument("--runner", choices=RUNNERS, default="highfi",
-                   help="highfi: the full solver (default); toy: the synthetic test model")
+                   help="highfi: the full solver (default); highfi-foh: the full solver with "
+                        "the exact vehicle integrator (about 3 times faster; a set of its own);"
+                        " toy: the synthetic test model")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 

@@ -156,17 +156,24 @@ class HighfiRunner:
 
     ``green``: the Green's-function file to use (None: ``data/green/<scenario.soil>/green.npz``,
     which the pipeline resolves and caches once per worker process). On a cluster the
-    workers must see that file at the same path.
+    workers must see that file at the same path. ``integrator``: the vehicle's, "dop853"
+    (the default) or "foh" (:func:`highfi.vehicle.simulate`); a set records it in its
+    runner name, so sets of the two never mix.
     """
 
     green: str | None = None
     method: str = "green"
-    name: str = "highfi.pipeline.run"
+    integrator: str = "dop853"
+
+    @property
+    def name(self) -> str:
+        base = "highfi.pipeline.run"
+        return base if self.integrator == "dop853" else f"{base}[integrator={self.integrator}]"
 
     def __call__(self, scenario: Scenario) -> Result:
         from highfi.pipeline import run  # imported lazily: highfi does not need it to import
 
-        return run(scenario, method=self.method, green=self.green)
+        return run(scenario, method=self.method, green=self.green, integrator=self.integrator)
 
 
 def _check_runner_available(runner, soil_id: str) -> None:

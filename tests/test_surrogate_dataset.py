@@ -250,6 +250,28 @@ def test_default_runner_is_the_full_solver(tmp_path):
         assert df.loc[i, "ppv_max_08m"] == np.float32(r.ppv_m_s["max"][6])
 
 
+def test_the_foh_runner_makes_a_set_of_its_own(tmp_path):
+    """``--runner highfi-foh``: the full solver with the exact vehicle integrator, named in
+    the manifest, so a set of the default runner is not resumed or grown with it."""
+    from surrogate.paths import green_dir
+
+    if not (green_dir("ducarne2017") / "green.npz").is_file():
+        pytest.skip("no stored Green's function of ducarne2017 (highfi green --soil ...)")
+    from highfi.pipeline import run
+    from surrogate.cli import main
+
+    out = tmp_path / "foh"
+    assert main(["dataset", "--runner", "highfi-foh", "--n", "2", "--seed", "9", "--jobs", "1",
+                 "--out", str(out), "--quiet"]) == 0
+    m = json.loads((out / MANIFEST).read_text())
+    assert m["runner"] == "highfi.pipeline.run[integrator=foh]"
+    df = load_dataset(out)
+    for i, s in enumerate(design(2, seed=9)):
+        assert df.loc[i, "ppv_max_08m"] == np.float32(run(s, integrator="foh").ppv_m_s["max"][6])
+    with pytest.raises(InputError, match="runner"):
+        generate(out, n=2, seed=9, progress=False)  # the default runner: another set
+
+
 # ------------------------------------------------------------------------------- packs
 
 class _CountingRunner(ToyRunner):
