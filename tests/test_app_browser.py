@@ -96,5 +96,9 @@ def test_change_speed_updates_numbers_and_chart(server, browser, tmp_path):
     speed.fill("30")
     speed.press("Enter")
     page.get_by_text("Source: surrogate").first.wait_for(timeout=30_000)
+    # the rerun replaces the elements one by one: wait for the metric itself to come back
+    page.wait_for_function(
+        "v => document.querySelector('[data-testid=\"stMetricValue\"]').innerText === v",
+        arg=before_numbers[0], timeout=30_000)
     assert metric_values(page)[0] == before_numbers[0]
     page.close()
