@@ -188,7 +188,7 @@ def run(scenario: Scenario, method: str = "green", *,
     ``spreading``: how an axle load between two path nodes is spread on them (None: the
     default, "cubic" from 0.3.0; "linear" is what 0.2.0 and earlier did,
     :func:`highfi.ground.spreading_weights`). ``integrator``: the vehicle's time integrator,
-    "dop853" (the default, what the training sets use) or "foh" (exact for the
+    "dop853" (the default, what the shipped training sets use) or "foh" (exact for the
     piecewise-linear model, faster; :func:`highfi.vehicle.simulate`).
     """
     check_choice("method", method, METHODS)

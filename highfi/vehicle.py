@@ -465,8 +465,9 @@ def simulate(
 
     ``integrator``: "dop853" (scipy's adaptive Runge-Kutta to ``rtol``, the production
     default) or "foh" (the exact solution of the piecewise-linear model for the profile
-    sampled every sub-step, :func:`_integrate_foh`; ``rtol`` unused): the same loads to
-    about 1e-4 of the static load, several times faster.
+    sampled every sub-step, :func:`_integrate_foh`; ``rtol`` unused). Against DOP853 at
+    rtol 1e-11, foh's contact forces are within 2e-4 of the static load and the default's
+    within 4e-3, and foh is about 3.7 times faster (benchmarks/vehicle_integrator.py).
     """
     integrator = check_choice("integrator", integrator, INTEGRATORS)
     v, profiles, speed, x0_front, t, dt = _crossing(vehicle, hump, speed_m_s, tyre_factor,
