@@ -54,7 +54,7 @@ def _add_generation(p) -> None:
                         " cluster of --jobs workers)")
     p.add_argument("--runner", choices=RUNNERS, default="highfi",
                    help="highfi: the full solver (default); highfi-foh: the full solver with "
-                        "the exact vehicle integrator (about 3 times faster; a set of its own);"
+                        "the exact vehicle integrator (x2 on 2 workers; a set of its own);"
                         " toy: the synthetic test model")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
