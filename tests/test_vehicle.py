@@ -24,6 +24,21 @@ FLAT_TOP = Hump.default("flat-top")
 KMH = 1 / 3.6
 
 
+def hand_built_m_k():
+    """Independent check: M and K of the FL6 (Table 1, a = 3 m, b = 2 m) written out by hand
+    for q = [z_b, theta, z_f, z_r]."""
+    a, b = 3.0, 2.0
+    ksf, ksr, ktf, ktr = 0.32e6, 0.61e6, 1.50e6, 3.00e6
+    m = np.diag([9000.0, 35_000.0, 400.0, 600.0])
+    k = np.array([
+        [ksf + ksr, a * ksf - b * ksr, -ksf, -ksr],
+        [a * ksf - b * ksr, a * a * ksf + b * b * ksr, -a * ksf, b * ksr],
+        [-ksf, -a * ksf, ksf + ktf, 0.0],
+        [-ksr, b * ksr, 0.0, ksr + ktr],
+    ])
+    return m, k
+
+
 def dynamic_amplitude(loads, axle=0):
     f = loads.force_n[axle]
     return float(np.max(np.abs(f - f[0])))
@@ -42,15 +57,7 @@ def test_static_axle_loads_sum_to_weight_and_follow_cg():
 def test_natural_frequencies_match_hand_built_eigenproblem():
     """Independent check: M and K written out by hand for q = [z_b, theta, z_f, z_r]."""
     v = VOLVO_FL6
-    a, b = 3.0, 2.0
-    ksf, ksr, ktf, ktr = 0.32e6, 0.61e6, 1.50e6, 3.00e6
-    M = np.diag([9000.0, 35_000.0, 400.0, 600.0])
-    K = np.array([
-        [ksf + ksr, a * ksf - b * ksr, -ksf, -ksr],
-        [a * ksf - b * ksr, a * a * ksf + b * b * ksr, -a * ksf, b * ksr],
-        [-ksf, -a * ksf, ksf + ktf, 0.0],
-        [-ksr, b * ksr, 0.0, ksr + ktr],
-    ])
+    M, K = hand_built_m_k()
     expected = np.sqrt(eigh(K, M, eigvals_only=True)) / (2 * math.pi)
     np.testing.assert_allclose(linearised_frequencies_hz(v), expected, rtol=1e-6)
     # body modes near 1.4-1.8 Hz, axle hop near 11-12 Hz: typical of a truck
@@ -61,15 +68,7 @@ def test_free_vibration_frequency_in_time_domain():
     """The simulated undamped free vibration contains the eigenfrequencies: a disturbance
     along one mode vector oscillates at that mode's frequency only."""
     v = VOLVO_FL6.without_damping()
-    a, b = 3.0, 2.0
-    ksf, ksr, ktf, ktr = 0.32e6, 0.61e6, 1.50e6, 3.00e6
-    M = np.diag([9000.0, 35_000.0, 400.0, 600.0])
-    K = np.array([
-        [ksf + ksr, a * ksf - b * ksr, -ksf, -ksr],
-        [a * ksf - b * ksr, a * a * ksf + b * b * ksr, -a * ksf, b * ksr],
-        [-ksf, -a * ksf, ksf + ktf, 0.0],
-        [-ksr, b * ksr, 0.0, ksr + ktr],
-    ])
+    M, K = hand_built_m_k()
     w2, modes = eigh(K, M)
     mode = modes[:, 0] / np.max(np.abs(modes[:, 0])) * 0.005
     loads = simulate(v, FLAT_TOP, 10 * KMH, front_at_hump_s=100.0, duration_s=4.0,
@@ -256,9 +255,7 @@ def test_foh_free_vibration_is_the_mode_shape_times_a_cosine():
     """On the flat road the input is constant, so the foh steps are exact: an undamped
     disturbance along a mode vector is that vector times cos(omega t) to rounding."""
     v = VOLVO_FL6.without_damping()
-    m = np.diag([9000.0, 35_000.0, 400.0, 600.0])
-    from highfi.vehicle import _linear_matrices
-    k = _linear_matrices(v)[2]
+    m, k = hand_built_m_k()
     w2, modes = eigh(k, m)
     for j in (0, 3):  # the slowest body mode and the fastest axle hop
         mode = modes[:, j] / np.max(np.abs(modes[:, j])) * 0.005
