@@ -62,6 +62,7 @@ from highfi.soil import Soil, soil_from_dict, to_toml
 
 GREEN_FORMAT_VERSION = 1
 DISTANCES_M = tuple(float(d) for d in range(2, 25))
+KERNEL_CACHE_BYTES = 320e6  # kernel spectra kept per Green's function (a 5 s record: 21 MB)
 
 
 @dataclass(frozen=True)
@@ -193,19 +194,28 @@ class GreenFunction:
 
     def kernel_spectrum(self, n_fft: int, n_freq: int | None = None) -> np.ndarray:
         """rFFT of G(-x_j) for all path nodes, its first ``n_freq`` frequencies:
-        (3, n_distances, n_path, n_freq). Cached for the last (n_fft, n_freq) asked."""
+        (3, n_distances, n_path, n_freq).
+
+        The path node x_j is the stored node |j - (n_xi - 1)| (the x component changes
+        sign for x_j > 0), so only the n_xi stored records are transformed and the
+        spectra are then indexed: the same numbers as transforming the n_path records,
+        in half the time. The last few (n_fft, n_freq) asked are kept, up to
+        :data:`KERNEL_CACHE_BYTES` (the last one always): every record of 5 s or less has
+        the same length, so most scenarios of a training set reuse one entry."""
         key = (n_fft, n_freq)
-        if key not in self._spectra:
-            n_xi = self.xi_m.size
-            # path node j <-> xi index |j - (n_xi - 1)|; x component flips sign for x_j > 0
-            idx = np.abs(np.arange(2 * n_xi - 1) - (n_xi - 1))
-            sign = np.ones((3, 1, 2 * n_xi - 1, 1))
-            sign[0, :, n_xi:, :] = -1.0
-            kern = self.velocity[:, :, idx, :] * sign
-            self._spectra.clear()  # keep one length cached (memory)
-            self._spectra[key] = np.ascontiguousarray(
-                sfft.rfft(kern, n=n_fft, axis=-1)[..., :n_freq])
-        return self._spectra[key]
+        cache = self._spectra
+        if key in cache:
+            cache[key] = cache.pop(key)  # most recently used last
+            return cache[key]
+        n_xi = self.xi_m.size
+        idx = np.abs(np.arange(2 * n_xi - 1) - (n_xi - 1))
+        stored = np.ascontiguousarray(sfft.rfft(self.velocity, n=n_fft, axis=-1)[..., :n_freq])
+        spec = np.take(stored, idx, axis=2)  # a C-contiguous copy
+        spec[0, :, n_xi:, :] *= -1.0
+        while cache and sum(a.nbytes for a in cache.values()) + spec.nbytes > KERNEL_CACHE_BYTES:
+            cache.pop(next(iter(cache)))  # least recently used first
+        cache[key] = spec
+        return spec
 
 
 def taper_weights(x_m: np.ndarray, half_length_m: float, taper_m: float) -> np.ndarray:

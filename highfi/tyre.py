@@ -35,6 +35,7 @@ from highfi.road import Hump
 
 CONTACT_MODELS = ("radial", "point")
 N_SPRINGS = 361  # springs over the lower half circumference, 0.5 degree (4.4 mm at R = 0.5 m)
+ROW_BLOCK = 128  # wheel positions per block of (positions, springs) arrays: they stay in cache
 
 
 @dataclass(frozen=True)
@@ -103,6 +104,28 @@ def _vertical_force_shape(defl: np.ndarray, max_angle_rad: float = np.pi / 2) ->
     return (defl * np.cos(theta)).sum(axis=-1) * (theta[1] - theta[0])
 
 
+def _force_residual_and_slope(x_c: np.ndarray, z_c: np.ndarray, radius_m: float, hump: Hump,
+                              max_angle_rad: float, target: np.ndarray
+                              ) -> tuple[np.ndarray, np.ndarray]:
+    """Radial-spring force shape minus ``target``, and its derivative in the centre height,
+    at centres (x_c, z_c): (n,), (n,). Raising the centre by dz shortens a contacting
+    spring by dz / (cos t + s_road sin t), with s_road the road slope where its ray meets
+    the road. Computed in blocks of :data:`ROW_BLOCK` centres, row by row the same
+    operations as on the whole array (so the same numbers), but in cache."""
+    theta = _spring_angles(max_angle_rad)
+    dtheta = theta[1] - theta[0]
+    resid, slope = np.empty(x_c.size), np.empty(x_c.size)
+    for i in range(0, x_c.size, ROW_BLOCK):
+        b = slice(i, i + ROW_BLOCK)
+        s, x_hit = _ray_lengths(x_c[b], z_c[b], radius_m, hump.z, 4, max_angle_rad)
+        defl = np.maximum(radius_m - s, 0.0)
+        resid[b] = _vertical_force_shape(defl, max_angle_rad) - target
+        ds_dz = 1.0 / np.maximum(np.cos(theta) + hump.slope(x_hit) * np.sin(theta), 1e-3)
+        slope[b] = -np.maximum(((defl > 0) * np.cos(theta) * ds_dz).sum(axis=-1) * dtheta,
+                               1e-6)
+    return resid, slope
+
+
 def effective_profile(
     hump: Hump,
     radius_m: float,
@@ -139,26 +162,18 @@ def effective_profile(
 
     flat = radial_deflections([0.0], [R - d0], R, lambda xx: 0 * xx, max_angle_rad=theta_max)
     target = _vertical_force_shape(flat, theta_max)
-    # Safeguarded Newton on the centre height z_c, vectorised over all x_c. Raising the
-    # centre by dz shortens a contacting spring by dz / (cos t + s_road sin t), with s_road
-    # the road slope where its ray meets the road; that gives the force derivative.
+    # Safeguarded Newton on the centre height z_c, vectorised over all x_c.
     z_top = float(np.max(hump.z(x)))
     lo = np.full(x.shape, R - d0 + min(0.0, float(np.min(hump.z(x)))) - 1e-6)  # force >= target
     hi = np.full(x.shape, R + z_top + 1e-6)  # no spring touches: force 0
     z = R - d0 + hump.z(x)  # point-contact guess
-    theta = _spring_angles(theta_max)
-    dtheta = theta[1] - theta[0]
     active = np.arange(x.size)  # points still iterating
     for _ in range(40):
         xa, za = x[active], z[active]
-        s, x_hit = _ray_lengths(xa, za, R, hump.z, 4, theta_max)
-        defl = np.maximum(R - s, 0.0)
-        resid = _vertical_force_shape(defl, theta_max) - target
+        resid, slope = _force_residual_and_slope(xa, za, R, hump, theta_max, target)
         above = resid > 0
         lo[active] = np.where(above, za, lo[active])
         hi[active] = np.where(above, hi[active], za)
-        ds_dz = 1.0 / np.maximum(np.cos(theta) + hump.slope(x_hit) * np.sin(theta), 1e-3)
-        slope = -np.maximum(((defl > 0) * np.cos(theta) * ds_dz).sum(axis=-1) * dtheta, 1e-6)
         z_new = za - resid / slope
         bad = (z_new < lo[active]) | (z_new > hi[active])
         z_new = np.where(bad, 0.5 * (lo[active] + hi[active]), z_new)

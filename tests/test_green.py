@@ -48,6 +48,43 @@ def test_fixed_load_superposition_is_exact(test_green, half_model):
     assert np.abs(sup[0]).max() == 0.0
 
 
+def test_kernel_spectrum_is_the_transform_of_every_path_node(test_green, monkeypatch):
+    """kernel_spectrum transforms only the stored nodes and indexes the spectra: it must
+    equal, bit for bit, the rFFT of G(-x_j) built node by node (the x component flips sign
+    for x_j > 0), and its cache must give the same numbers, keep the most recently used
+    lengths and stay within its byte budget."""
+    import scipy.fft as sfft
+
+    import highfi.green as green
+
+    vel, n_xi = test_green.velocity, test_green.xi_m.size
+    kern = np.empty(vel.shape[:2] + (2 * n_xi - 1, vel.shape[-1]))
+    for j in range(2 * n_xi - 1):
+        k = abs(j - (n_xi - 1))
+        kern[:, :, j] = vel[:, :, k]
+        if j >= n_xi:
+            kern[0, :, j] = -vel[0, :, k]
+
+    def direct(n_fft, n_freq):
+        return sfft.rfft(kern, n=n_fft, axis=-1)[..., :n_freq]
+
+    test_green._spectra.clear()
+    one = direct(512, 40)
+    monkeypatch.setattr(green, "KERNEL_CACHE_BYTES", 2.5 * one.nbytes)
+    for n_fft, n_freq in [(512, 40), (600, 60), (512, 40), (700, 45), (512, 40)]:
+        spec = test_green.kernel_spectrum(n_fft, n_freq)
+        assert spec.flags.c_contiguous
+        assert np.array_equal(spec, direct(n_fft, n_freq))
+        assert sum(a.nbytes for a in test_green._spectra.values()) <= green.KERNEL_CACHE_BYTES
+    # (700, 45) did not fit next to both: it evicted (600, 60), not the (512, 40) in use
+    assert list(test_green._spectra) == [(700, 45), (512, 40)]
+    assert test_green.kernel_spectrum(512, 40) is spec
+    # one spectrum larger than the budget (every frequency) is still kept, alone
+    spec = test_green.kernel_spectrum(600, None)
+    assert np.array_equal(spec, direct(600, None)) and list(test_green._spectra) == [(600, None)]
+    test_green._spectra.clear()
+
+
 def test_mirrored_node_is_exact(test_green, half_model):
     """A load at -x_j and its mirror +x_j give mirror responses at x = 0: u_x flips sign,
     u_y and u_z do not; the superposition uses that symmetry, so it must hold in the FE."""

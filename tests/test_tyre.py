@@ -90,3 +90,19 @@ def test_hump_shorter_than_contact_is_refused():
 def test_bad_contact_model():
     with pytest.raises(InputError, match="contact.*radial, point"):
         effective_profile(Hump.default("watts"), R, D0, "spring")
+
+
+@pytest.mark.parametrize("shape", ["flat-top", "half-sine", "watts"])
+def test_blocked_newton_equals_one_block(shape, monkeypatch):
+    """The Newton iteration works on blocks of ROW_BLOCK wheel positions (for the cache);
+    every operation is row by row, so the profile must be bit for bit that of one block
+    holding every position, here with blocks that do not divide the grid."""
+    import highfi.tyre as tyre
+
+    hump = Hump(shape, 0.12, 3.3)
+    monkeypatch.setattr(tyre, "ROW_BLOCK", 37)
+    blocked = effective_profile(hump, 0.5, 0.03)
+    monkeypatch.setattr(tyre, "ROW_BLOCK", 10**9)
+    whole = effective_profile(hump, 0.5, 0.03)
+    assert blocked.x_m.size > 10 * 37
+    assert np.array_equal(blocked.w_m, whole.w_m) and np.array_equal(blocked.dw_dx, whole.dw_dx)
