@@ -208,9 +208,10 @@ class GreenFunction:
             cache[key] = cache.pop(key)  # most recently used last
             return cache[key]
         n_xi = self.xi_m.size
-        idx = np.abs(np.arange(2 * n_xi - 1) - (n_xi - 1))
-        stored = np.ascontiguousarray(sfft.rfft(self.velocity, n=n_fft, axis=-1)[..., :n_freq])
-        spec = np.take(stored, idx, axis=2)  # a C-contiguous copy
+        stored = sfft.rfft(self.velocity, n=n_fft, axis=-1)[..., :n_freq]
+        spec = np.empty(stored.shape[:2] + (2 * n_xi - 1,) + stored.shape[3:], stored.dtype)
+        spec[:, :, n_xi - 1:] = stored  # x_j >= 0
+        spec[:, :, :n_xi - 1] = stored[:, :, :0:-1]  # x_j < 0: the mirrored stored node
         spec[0, :, n_xi:, :] *= -1.0
         while cache and sum(a.nbytes for a in cache.values()) + spec.nbytes > KERNEL_CACHE_BYTES:
             cache.pop(next(iter(cache)))  # least recently used first
@@ -292,8 +293,10 @@ def superpose(gf: GreenFunction, x_m: np.ndarray, force_n: np.ndarray,
         n_freq = min(n_all, int(f_cut_hz * n_fft * gf.dt_s) + 2)
     spec = gf.kernel_spectrum(n_fft, n_freq)
     f_hat = sfft.rfft(f[active], n=n_fft, axis=-1)[:, :n_freq]
-    # sum over path nodes, frequency by frequency: (cd, j, w) x (j, w) -> (cd, w)
-    s = spec[:, :, active, :].reshape(-1, active.size, n_freq)
+    # sum over path nodes, frequency by frequency: (cd, j, w) x (j, w) -> (cd, w); the
+    # loads usually reach every node, and then the spectra are used without a copy
+    s = spec if active.size == f.shape[0] else spec[:, :, active, :]
+    s = s.reshape(-1, active.size, n_freq)
     out_hat = np.einsum("ajw,jw->aw", s, f_hat).reshape(3, -1, n_freq)
     return sfft.irfft(out_hat, n=n_fft, axis=-1)[..., :nt]
 
