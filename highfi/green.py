@@ -62,7 +62,8 @@ from highfi.soil import Soil, soil_from_dict, to_toml
 
 GREEN_FORMAT_VERSION = 1
 DISTANCES_M = tuple(float(d) for d in range(2, 25))
-KERNEL_CACHE_BYTES = 320e6  # kernel spectra kept per Green's function (a 5 s record: 21 MB)
+KERNEL_CACHE_BYTES = 256e6  # kernel spectra kept per Green's function: a 5 s record's
+# takes 21 MB, the slowest crossing's (8 s, every frequency) 130 MB
 
 
 @dataclass(frozen=True)
@@ -168,7 +169,12 @@ class GreenFunction:
     wheel_track_y_m: float
     taper_m: float
     meta: dict
-    _spectra: dict = field(default_factory=dict, repr=False)
+    # kernel spectra by (n_fft, n_freq): [array, uses]; not copied by dataclasses.replace,
+    # not pickled (a worker builds its own)
+    _spectra: dict = field(default_factory=dict, init=False, repr=False, compare=False)
+
+    def __getstate__(self) -> dict:
+        return self.__dict__ | {"_spectra": {}}
 
     @property
     def soil_id(self) -> str:
@@ -194,28 +200,40 @@ class GreenFunction:
 
     def kernel_spectrum(self, n_fft: int, n_freq: int | None = None) -> np.ndarray:
         """rFFT of G(-x_j) for all path nodes, its first ``n_freq`` frequencies:
-        (3, n_distances, n_path, n_freq).
+        (3, n_distances, n_path, n_freq), read-only.
 
         The path node x_j is the stored node |j - (n_xi - 1)| (the x component changes
         sign for x_j > 0), so only the n_xi stored records are transformed and the
         spectra are then indexed: the same numbers as transforming the n_path records,
-        in half the time. The last few (n_fft, n_freq) asked are kept, up to
-        :data:`KERNEL_CACHE_BYTES` (the last one always): every record of 5 s or less has
-        the same length, so most scenarios of a training set reuse one entry."""
+        in half the time. Spectra are kept up to :data:`KERNEL_CACHE_BYTES` in all (one
+        larger than that is not kept); to make room, the one used least often goes first
+        (of those, the least recently used). Every 5 s record (the shortest, every crossing
+        above about 20 km/h) has the same length, so most scenarios of a training set
+        reuse one entry, which the slow crossings' spectra (each of its own length, used
+        once) do not push out."""
         key = (n_fft, n_freq)
         cache = self._spectra
         if key in cache:
-            cache[key] = cache.pop(key)  # most recently used last
-            return cache[key]
+            entry = cache.pop(key)
+            entry[1] += 1
+            cache[key] = entry  # most recently used last
+            return entry[0]
         n_xi = self.xi_m.size
-        stored = sfft.rfft(self.velocity, n=n_fft, axis=-1)[..., :n_freq]
+        n_keep = n_fft // 2 + 1 if n_freq is None else min(n_freq, n_fft // 2 + 1)
+        nbytes = 16 * self.velocity[:, :, :1, :1].size * (2 * n_xi - 1) * n_keep
+        if nbytes <= KERNEL_CACHE_BYTES:  # make room first: the peak stays near the budget
+            while sum(a.nbytes for a, _ in cache.values()) + nbytes > KERNEL_CACHE_BYTES:
+                fewest = min(e[1] for e in cache.values())
+                cache.pop(next(k for k, e in cache.items() if e[1] == fewest))
+        stored = sfft.rfft(np.asarray(self.velocity, dtype=float), n=n_fft, axis=-1)
+        stored = stored[..., :n_freq]
         spec = np.empty(stored.shape[:2] + (2 * n_xi - 1,) + stored.shape[3:], stored.dtype)
         spec[:, :, n_xi - 1:] = stored  # x_j >= 0
         spec[:, :, :n_xi - 1] = stored[:, :, :0:-1]  # x_j < 0: the mirrored stored node
         spec[0, :, n_xi:, :] *= -1.0
-        while cache and sum(a.nbytes for a in cache.values()) + spec.nbytes > KERNEL_CACHE_BYTES:
-            cache.pop(next(iter(cache)))  # least recently used first
-        cache[key] = spec
+        spec.flags.writeable = False
+        if spec.nbytes <= KERNEL_CACHE_BYTES:
+            cache[key] = [spec, 1]
         return spec
 
 

@@ -51,8 +51,11 @@ def test_fixed_load_superposition_is_exact(test_green, half_model):
 def test_kernel_spectrum_is_the_transform_of_every_path_node(test_green, monkeypatch):
     """kernel_spectrum transforms only the stored nodes and indexes the spectra: it must
     equal, bit for bit, the rFFT of G(-x_j) built node by node (the x component flips sign
-    for x_j > 0), and its cache must give the same numbers, keep the most recently used
-    lengths and stay within its byte budget."""
+    for x_j > 0), and its cache must give the same numbers, read-only, stay within its byte
+    budget, and make room by dropping the spectrum used least often."""
+    import dataclasses
+    import pickle
+
     import scipy.fft as sfft
 
     import highfi.green as green
@@ -68,21 +71,27 @@ def test_kernel_spectrum_is_the_transform_of_every_path_node(test_green, monkeyp
     def direct(n_fft, n_freq):
         return sfft.rfft(kern, n=n_fft, axis=-1)[..., :n_freq]
 
-    test_green._spectra.clear()
-    one = direct(512, 40)
-    monkeypatch.setattr(green, "KERNEL_CACHE_BYTES", 2.5 * one.nbytes)
-    for n_fft, n_freq in [(512, 40), (600, 60), (512, 40), (700, 45), (512, 40)]:
-        spec = test_green.kernel_spectrum(n_fft, n_freq)
-        assert spec.flags.c_contiguous
+    gf = dataclasses.replace(test_green)  # a cache of its own
+    assert gf._spectra == {} and gf._spectra is not test_green._spectra
+    monkeypatch.setattr(green, "KERNEL_CACHE_BYTES", 2.5 * direct(512, 40).nbytes)
+    keys = [(512, 40), (600, 60), (512, 40), (700, 45), (512, 40), (700, 45), (800, 50)]
+    for n_fft, n_freq in keys:
+        spec = gf.kernel_spectrum(n_fft, n_freq)
+        assert spec.flags.c_contiguous and not spec.flags.writeable
         assert np.array_equal(spec, direct(n_fft, n_freq))
-        assert sum(a.nbytes for a in test_green._spectra.values()) <= green.KERNEL_CACHE_BYTES
-    # (700, 45) did not fit next to both: it evicted (600, 60), not the (512, 40) in use
-    assert list(test_green._spectra) == [(700, 45), (512, 40)]
-    assert test_green.kernel_spectrum(512, 40) is spec
-    # one spectrum larger than the budget (every frequency) is still kept, alone
-    spec = test_green.kernel_spectrum(600, None)
-    assert np.array_equal(spec, direct(600, None)) and list(test_green._spectra) == [(600, None)]
-    test_green._spectra.clear()
+        assert sum(a.nbytes for a, _ in gf._spectra.values()) <= green.KERNEL_CACHE_BYTES
+    # (700, 45) evicted (600, 60), used once; (800, 50) then evicted (700, 45), used twice,
+    # and kept (512, 40), used three times, though it was the least recently used
+    assert list(gf._spectra) == [(512, 40), (800, 50)]
+    assert gf.kernel_spectrum(512, 40) is gf.kernel_spectrum(512, 40)
+    # a spectrum larger than the budget (every frequency) is returned, not kept
+    spec = gf.kernel_spectrum(600, None)
+    assert np.array_equal(spec, direct(600, None))
+    assert list(gf._spectra) == [(800, 50), (512, 40)]
+    # a pickled Green's function (sent to a worker) leaves its cache behind
+    back = pickle.loads(pickle.dumps(gf))
+    assert back._spectra == {} and len(gf._spectra) == 2
+    assert np.array_equal(back.velocity, gf.velocity) and back.meta == gf.meta
 
 
 def test_mirrored_node_is_exact(test_green, half_model):
