@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import signal
 import sys
+import threading
 
 from highfi.errors import InputError
 
@@ -26,22 +28,41 @@ class Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM (``kill``, a batch scheduler, a container stop), raised like Ctrl-C so that
+    a long job unwinds the same way: finished work is kept and worker processes are
+    stopped instead of being left running without a parent."""
+
+
+def _raise_terminated(signum, frame) -> None:
+    raise Terminated
+
+
 def run_command(prog: str, args: argparse.Namespace) -> int:
     """Call ``args.func(args)``; bad input (InputError, or a file that cannot be opened)
-    gives status 2 and a one-line message, Ctrl-C status 130, a closed output pipe
-    (``| head``) status 0. Anything else is a bug and keeps its traceback: a plain
-    ValueError from deep inside numpy is not the user's fault and must not look like it."""
+    gives status 2 and a one-line message, Ctrl-C status 130 and SIGTERM 143 (both after
+    the command has unwound), a closed output pipe (``| head``) status 0. Anything else is
+    a bug and keeps its traceback: a plain ValueError from deep inside numpy is not the
+    user's fault and must not look like it."""
+    main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _raise_terminated) if main_thread else None
     try:
         return int(args.func(args) or 0)
     except (InputError, FileNotFoundError, IsADirectoryError, PermissionError) as exc:
         print(f"{prog} {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except Terminated:
+        print(f"{prog} {args.command}: terminated (SIGTERM)", file=sys.stderr)
+        return 128 + signal.SIGTERM
     except KeyboardInterrupt:
         print(f"{prog} {args.command}: interrupted", file=sys.stderr)
         return 130
     except BrokenPipeError:
         sys.stderr.close()  # the reader went away: nothing left to report to
         return 0
+    finally:
+        if main_thread:
+            signal.signal(signal.SIGTERM, previous)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -85,3 +85,32 @@ def test_tabulated_profile_runs(tmp_path):
     out = tmp_path / "o.csv"
     assert main(["loads", "--profile-csv", str(f), "--out", str(out)]) == 0
     assert np.loadtxt(out, delimiter=",", skiprows=1)[:, 3].max() > 39240 * 1.05
+
+
+def test_sigterm_unwinds_like_ctrl_c_and_the_handler_is_restored(capsys):
+    """run_command turns SIGTERM into an exception that unwinds the command (its finally
+    blocks run: a long job keeps what it finished and stops its workers), exits 143 with
+    a one-line message, and puts the previous SIGTERM handler back."""
+    import argparse
+    import os
+    import signal
+    import time
+
+    from highfi.cli import run_command
+
+    unwound = []
+
+    def long_job(args):
+        try:
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(30)  # interrupted at once by the handler
+            return 0
+        finally:
+            unwound.append(True)
+
+    before = signal.getsignal(signal.SIGTERM)
+    t0 = time.monotonic()
+    rc = run_command("highfi", argparse.Namespace(func=long_job, command="run"))
+    assert rc == 143 and unwound == [True] and time.monotonic() - t0 < 10
+    assert capsys.readouterr().err.strip() == "highfi run: terminated (SIGTERM)"
+    assert signal.getsignal(signal.SIGTERM) is before

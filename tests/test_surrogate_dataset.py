@@ -450,6 +450,68 @@ def test_resume_after_kill_equals_uninterrupted(tmp_path):
     assert not list(out.glob(".*.tmp"))
 
 
+def _children(pid: int) -> list[int]:
+    """Live child processes of ``pid`` (Linux /proc)."""
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue  # gone meanwhile
+        if int(fields[1]) == pid and fields[0] != "Z":
+            out.append(int(stat.parent.name))
+    return out
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs Linux /proc")
+def test_sigterm_stops_the_workers_and_keeps_the_finished_shards(tmp_path):
+    """``kill PID`` (SIGTERM) of ``surrogate dataset`` unwinds like Ctrl-C: status 143, a
+    one-line message, the loky workers stopped (before, they were left running without a
+    parent), and the finished shards kept, whole, for the resume."""
+    out = tmp_path / "termed"
+    script = textwrap.dedent(f"""
+        import sys
+        import surrogate.cli as cli
+        from surrogate.toy import ToyRunner
+        if __name__ == "__main__":
+            cli._runner = lambda name: ToyRunner(delay_s=0.05)
+            sys.exit(cli.main(["dataset", "--runner", "toy", "--n", "400", "--seed", "5",
+                               "--shard-size", "2", "--jobs", "2", "--quiet",
+                               "--out", {str(out)!r}]))
+    """)
+    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    proc = subprocess.Popen([sys.executable, "-c", script], env=env, start_new_session=True,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and len(list(out.glob("shard-*.parquet"))) < 3:
+            assert proc.poll() is None, "generation ended before it could be stopped"
+            time.sleep(0.02)
+        workers = _children(proc.pid)
+        assert len(workers) >= 2  # the loky workers (and its resource tracker)
+        proc.send_signal(signal.SIGTERM)
+        # orphaned workers would hold stderr open, so this also times out if they outlive it
+        _, err = proc.communicate(timeout=60)
+    finally:
+        try:  # whatever is left of the process group (nothing, if the test passes)
+            os.killpg(proc.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        proc.wait(timeout=30)
+    assert proc.returncode == 143, err
+    assert "surrogate dataset: terminated (SIGTERM)" in err
+    deadline = time.monotonic() + 20
+    while time.monotonic() < deadline and any(Path(f"/proc/{w}").exists() for w in workers):
+        time.sleep(0.1)
+    left = [w for w in workers if Path(f"/proc/{w}").exists()
+            and Path(f"/proc/{w}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"]
+    assert not left, f"worker processes {left} outlived the terminated parent"
+    finished = sorted(out.glob("shard-*.parquet"))
+    assert 3 <= len(finished) < 200
+    assert len(load_dataset(out)) == 2 * len(finished)
+    assert not list(out.glob(".*.tmp"))
+
+
 def test_loky_equals_local(tmp_path):
     _, ref_df = _reference(tmp_path, 12, 3)
     par = generate(tmp_path / "loky", n=12, seed=5, runner=ToyRunner(), progress=False,
