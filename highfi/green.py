@@ -62,8 +62,9 @@ from highfi.soil import Soil, soil_from_dict, to_toml
 
 GREEN_FORMAT_VERSION = 1
 DISTANCES_M = tuple(float(d) for d in range(2, 25))
-KERNEL_CACHE_BYTES = 256e6  # kernel spectra kept per Green's function: a 5 s record's
-# takes 21 MB, the slowest crossing's (8 s, every frequency) 130 MB
+# kernel spectra kept per Green's function: a 5 s record's spectrum takes 21 MB, the slowest
+# crossing's (8 s, every frequency) 130 MB
+KERNEL_CACHE_BYTES = 256e6
 
 
 @dataclass(frozen=True)
