@@ -450,17 +450,19 @@ def test_resume_after_kill_equals_uninterrupted(tmp_path):
     assert not list(out.glob(".*.tmp"))
 
 
+def _stat(pid: int | str) -> tuple[str, int] | None:
+    """(state, parent pid) of a process from Linux /proc, None once it is gone."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+    return fields[0], int(fields[1])
+
+
 def _children(pid: int) -> list[int]:
-    """Live child processes of ``pid`` (Linux /proc)."""
-    out = []
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            fields = stat.read_text().rsplit(")", 1)[1].split()
-        except OSError:
-            continue  # gone meanwhile
-        if int(fields[1]) == pid and fields[0] != "Z":
-            out.append(int(stat.parent.name))
-    return out
+    """Live (not zombie) child processes of ``pid``."""
+    stats = {int(d.name): _stat(d.name) for d in Path("/proc").glob("[0-9]*")}
+    return [c for c, st in stats.items() if st and st[1] == pid and st[0] != "Z"]
 
 
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs Linux /proc")
@@ -500,12 +502,13 @@ def test_sigterm_stops_the_workers_and_keeps_the_finished_shards(tmp_path):
         proc.wait(timeout=30)
     assert proc.returncode == 143, err
     assert "surrogate dataset: terminated (SIGTERM)" in err
+    def left():
+        return [w for w in workers if (_stat(w) or ("Z",))[0] != "Z"]
+
     deadline = time.monotonic() + 20
-    while time.monotonic() < deadline and any(Path(f"/proc/{w}").exists() for w in workers):
+    while time.monotonic() < deadline and left():
         time.sleep(0.1)
-    left = [w for w in workers if Path(f"/proc/{w}").exists()
-            and Path(f"/proc/{w}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"]
-    assert not left, f"worker processes {left} outlived the terminated parent"
+    assert not left(), f"worker processes {left()} outlived the terminated parent"
     finished = sorted(out.glob("shard-*.parquet"))
     assert 3 <= len(finished) < 200
     assert len(load_dataset(out)) == 2 * len(finished)
