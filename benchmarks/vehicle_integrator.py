@@ -1,6 +1,7 @@
 """Benchmark: the vehicle's two time integrators on scenarios of the training design.
 
 Run: python benchmarks/vehicle_integrator.py [--n 100] [--start 0] [--json FILE]
+     python benchmarks/vehicle_integrator.py --disagreement SET_A SET_B [--top 10]
 
 For each of ``--n`` scenarios of the ducarne2017 Sobol design (seed 0, from ``--start``)
 the axle loads are computed three ways on the production Green's function's time grid:
@@ -15,6 +16,11 @@ and DOP853 at rtol 1e-11 as the reference. Printed:
 - wall time of the vehicle stage (effective profiles included) with each integrator, and of
   the whole ``highfi.pipeline.run``, medians, the two integrators alternated scenario by
   scenario, and their ratio.
+
+With ``--disagreement SET_A SET_B`` (two training sets of the same design, made with the two
+integrators) the scenarios are instead the ``--top`` ones in which the two sets' outputs
+differ most (max over the 184 outputs of |a / b - 1|), and each is listed with the error
+of either integrator against the reference: which of the two sets is off there.
 
 Set OMP_NUM_THREADS=1 (as the dataset's workers do): the foh integrator's small matrix
 exponentials are slowed many times by oversubscribed BLAS threads on a loaded machine.
@@ -39,7 +45,8 @@ from highfi.pipeline import (
 )
 from highfi.scenario import Result
 from highfi.vehicle import get_vehicle, simulate
-from surrogate.dataset import design, result_row
+from surrogate import domain
+from surrogate.dataset import design, load_dataset, result_row, scenarios_from_arrays
 
 
 def reference_loads(s, gf):
@@ -72,15 +79,48 @@ def timed(fn, *args, **kwargs):
     return out, time.perf_counter() - t0
 
 
+def most_different(set_a: Path, set_b: Path, top: int, soil: str) -> tuple[list, list[dict]]:
+    """The ``top`` scenarios of two sets (same scenario indices, same inputs) whose outputs
+    differ most: (scenarios, [{"scenario_index", "set_difference"}])."""
+    a, b = load_dataset(set_a), load_dataset(set_b)
+    m = a.merge(b, on="scenario_index", suffixes=("_a", "_b"))
+    if len(m) == 0:
+        raise SystemExit(f"{set_a} and {set_b} share no scenario index")
+    inputs = ("shape", *domain.CONTINUOUS)
+    if any((m[c + "_a"] != m[c + "_b"]).any() for c in inputs):
+        raise SystemExit(f"{set_a} and {set_b} have other inputs at the same scenario index")
+    cols = list(domain.OUTPUT_COLUMNS)
+    diff = np.abs(m[[c + "_a" for c in cols]].to_numpy(float)
+                  / m[[c + "_b" for c in cols]].to_numpy(float) - 1).max(axis=1)
+    order = np.argsort(diff)[::-1][:top]
+    print(f"{len(m)} shared scenarios; max |a / b - 1| over the outputs: median "
+          f"{np.median(diff):.1e}, p95 {np.quantile(diff, 0.95):.1e}, max {diff.max():.1e}")
+    picked = m.iloc[order]
+    shape_idx = np.array([domain.SHAPES.index(s) for s in picked["shape_a"]])
+    cont = picked[[c + "_a" for c in domain.CONTINUOUS]].to_numpy(float)
+    info = [{"scenario_index": int(i), "set_difference": float(d)}
+            for i, d in zip(picked["scenario_index"], diff[order], strict=True)]
+    return scenarios_from_arrays(shape_idx, cont, soil=soil), info
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--n", type=int, default=100, help="number of scenarios")
     p.add_argument("--start", type=int, default=0, help="first scenario of the design")
     p.add_argument("--soil", default="ducarne2017")
     p.add_argument("--json", type=Path, default=None, help="write the figures here")
+    p.add_argument("--disagreement", type=Path, nargs=2, metavar=("SET_A", "SET_B"),
+                   help="instead of --n / --start: the scenarios in which these two sets differ "
+                        "most")
+    p.add_argument("--top", type=int, default=10, help="with --disagreement: how many")
     args = p.parse_args()
     gf = get_green(args.soil)
-    scenarios = design(args.start + args.n, 0)[args.start:]
+    info = None
+    if args.disagreement:
+        scenarios, info = most_different(*args.disagreement, args.top, args.soil)
+        args.start = None
+    else:
+        scenarios = design(args.start + args.n, 0)[args.start:]
     run(scenarios[0])  # warm-up: caches the kernel spectrum
     rows = []
     for i, s in enumerate(scenarios):
@@ -98,12 +138,22 @@ def main() -> None:
             "out_err": {"dop853": np.abs(y_dop / y_ref - 1), "foh": np.abs(y_foh / y_ref - 1)},
             "t_vehicle": {"dop853": t_dop, "foh": t_foh},
             "t_run": {"dop853": t_run_dop, "foh": t_run_foh}})
-        if (i + 1) % 10 == 0 or i + 1 == len(scenarios):
+        if info is not None:
+            info[i].update({name: float(rows[-1]["out_err"][name].max())
+                            for name in ("dop853", "foh")})
+            print(f"  scenario {info[i]['scenario_index']}: sets differ by "
+                  f"{info[i]['set_difference']:.2e}; max error against the reference: "
+                  f"dop853 {info[i]['dop853']:.2e}, foh {info[i]['foh']:.2e}", flush=True)
+        elif (i + 1) % 10 == 0 or i + 1 == len(scenarios):
             print(f"  {i + 1}/{len(scenarios)} scenarios", flush=True)
 
     out: dict = {"n": len(rows), "start": args.start, "soil": args.soil}
+    if info is not None:
+        out["disagreement"] = {"sets": [str(s) for s in args.disagreement], "scenarios": info}
     lift = np.array([r["lift_off"] for r in rows])
-    print(f"\n{len(rows)} scenarios of the design from {args.start}, {int(lift.sum())} with"
+    where = ("in which the two sets differ most" if info is not None
+             else f"of the design from {args.start}")
+    print(f"\n{len(rows)} scenarios {where}, {int(lift.sum())} with"
           " a wheel lift-off (reference: DOP853 at rtol 1e-11)")
     for name in ("dop853", "foh"):
         fe = np.array([r["force_err"][name] for r in rows])
