@@ -46,7 +46,7 @@ from highfi.pipeline import (
 from highfi.scenario import Result
 from highfi.vehicle import get_vehicle, simulate
 from surrogate import domain
-from surrogate.dataset import design, load_dataset, result_row, scenarios_from_arrays
+from surrogate.dataset import arrays, design, load_dataset, result_row, scenarios_from_arrays
 
 
 def reference_loads(s, gf):
@@ -95,11 +95,10 @@ def most_different(set_a: Path, set_b: Path, top: int, soil: str) -> tuple[list,
     order = np.argsort(diff)[::-1][:top]
     print(f"{len(m)} shared scenarios; max |a / b - 1| over the outputs: median "
           f"{np.median(diff):.1e}, p95 {np.quantile(diff, 0.95):.1e}, max {diff.max():.1e}")
-    picked = m.iloc[order]
-    shape_idx = np.array([domain.SHAPES.index(s) for s in picked["shape_a"]])
-    cont = picked[[c + "_a" for c in domain.CONTINUOUS]].to_numpy(float)
+    picked = m["scenario_index"].to_numpy()[order]
+    shape_idx, cont, _ = arrays(a.set_index("scenario_index").loc[picked])
     info = [{"scenario_index": int(i), "set_difference": float(d)}
-            for i, d in zip(picked["scenario_index"], diff[order], strict=True)]
+            for i, d in zip(picked, diff[order], strict=True)]
     return scenarios_from_arrays(shape_idx, cont, soil=soil), info
 
 
