@@ -552,15 +552,18 @@ def generate(
             failed += [(a + i, e) for i, e in enumerate(errors) if e]
             done_rows += b - a
             report(b - a, done_rows)
+    except KeyboardInterrupt:  # Ctrl-C or SIGTERM: keep the finished shards, packed
+        if bar is not None:
+            bar.close()
+            bar = None
+        _pack_and_list(out, manifest, pack_shards)
+        raise
     finally:
         if bar is not None:
             bar.close()
-    if pack_shards >= 2:
-        _pack(out, manifest, pack_shards)
     manifest["complete"] = not failed
     manifest["n_failed_last_run"] = len(failed)
-    write_json(mpath, manifest)
-    _remove_packed_shards(out, manifest)
+    _pack_and_list(out, manifest, pack_shards)
     if failed:
         first = "; ".join(f"scenario {i}: {e}" for i, e in failed[:3])
         warnings.warn(f"{len(failed)} scenario(s) failed and are left out of {str(out)!r} "
@@ -613,6 +616,16 @@ def _pack(out: Path, manifest: dict, pack_shards: int) -> None:
         _write_shard(out / pk["file"], table)
         manifest["packs"].append(pk)
     manifest["packs"].sort(key=lambda pk: pk["first_shard"])
+
+
+def _pack_and_list(out: Path, manifest: dict, pack_shards: int) -> None:
+    """Pack the finished full shards (if ``pack_shards`` >= 2), write the manifest, then
+    delete the packed shards' own files. Each step is atomic, so a kill between two of them
+    loses nothing (the next run finishes the step)."""
+    if pack_shards >= 2:
+        _pack(out, manifest, pack_shards)
+    write_json(out / MANIFEST, manifest)
+    _remove_packed_shards(out, manifest)
 
 
 def _remove_packed_shards(out: Path, manifest: dict) -> None:

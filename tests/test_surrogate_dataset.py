@@ -355,6 +355,37 @@ def test_a_kill_between_the_packing_steps_loses_nothing(tmp_path, monkeypatch):
         pd.testing.assert_frame_equal(load_dataset(out), ref_df, check_exact=True)
 
 
+class _InterruptedRunner(_CountingRunner):
+    """Ctrl-C (or SIGTERM, which the CLI raises as a KeyboardInterrupt) at its 16th call."""
+
+    def __call__(self, scenario):
+        if len(_CountingRunner.calls) == 15:
+            raise KeyboardInterrupt
+        return super().__call__(scenario)
+
+
+def test_an_interrupted_run_packs_what_it_finished(tmp_path):
+    ref, kw = _packed_pair(tmp_path)
+    out = tmp_path / "interrupted"
+    _CountingRunner.calls = []
+    with pytest.raises(KeyboardInterrupt):
+        generate(out, n=23, pack_shards=3, **dict(kw, runner=_InterruptedRunner()))
+    # scenarios 0-13 finished (shards 0-6), 14 was in flight: shards 0-5 are in two packs,
+    # shard 6 stays loose, and the manifest lists the packs and says the set is unfinished
+    assert sorted(p.name for p in out.iterdir()) == [
+        MANIFEST, "pack-00000-00002.parquet", "pack-00003-00005.parquet", shard_name(6)]
+    m = json.loads((out / MANIFEST).read_text())
+    assert m["complete"] is False and [p["stop"] for p in m["packs"]] == [6, 12]
+    ref_df = load_dataset(ref)
+    pd.testing.assert_frame_equal(load_dataset(out), ref_df.iloc[:14], check_exact=True)
+    _CountingRunner.calls = []
+    generate(out, n=23, pack_shards=3, **kw)  # the resumed run runs only what was left
+    assert len(_CountingRunner.calls) == 23 - 14
+    pd.testing.assert_frame_equal(load_dataset(out), ref_df, check_exact=True)
+    fresh = generate(tmp_path / "fresh", n=23, pack_shards=3, **kw)
+    assert sorted(p.name for p in out.iterdir()) == sorted(p.name for p in fresh.iterdir())
+
+
 def test_a_lost_pack_is_reported_and_redone(tmp_path):
     ref, kw = _packed_pair(tmp_path)
     out = generate(tmp_path / "packed", n=23, pack_shards=3, **kw)
