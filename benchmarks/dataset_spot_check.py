@@ -21,7 +21,6 @@ import time
 
 import numpy as np
 
-from surrogate import domain
 from surrogate.dataset import (
     HighfiRunner,
     default_green_hash,
@@ -31,7 +30,8 @@ from surrogate.dataset import (
 )
 from surrogate.dataset import arrays as dataset_arrays
 
-RUNNERS = {"highfi.pipeline.run": "dop853", "highfi.pipeline.run[integrator=foh]": "foh"}
+#: the runner name a set's manifest holds -> the integrator of the full solver that made it
+RUNNERS = {HighfiRunner(integrator=i).name: i for i in ("dop853", "foh")}
 
 
 def spot_check(data: str, k: int, seed: int) -> dict:
@@ -61,7 +61,7 @@ def spot_check(data: str, k: int, seed: int) -> dict:
     return {"data": data, "runner": m["runner"], "n_rows": int(len(df)),
             "scenario_index": [int(i) for i in pick["scenario_index"]],
             "bit_for_bit": equal, "checked": len(rows), "max_rel_diff": max(rel),
-            "seconds": time.perf_counter() - t0, "n_outputs": domain.N_OUTPUTS}
+            "seconds": time.perf_counter() - t0}
 
 
 def main(argv=None) -> int:

@@ -553,9 +553,6 @@ def generate(
             done_rows += b - a
             report(b - a, done_rows)
     except KeyboardInterrupt:  # Ctrl-C or SIGTERM: keep the finished shards, packed
-        if bar is not None:
-            bar.close()
-            bar = None
         _pack_and_list(out, manifest, pack_shards)
         raise
     finally:
