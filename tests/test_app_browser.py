@@ -38,6 +38,15 @@ def browser():
         b.close()
 
 
+# the first metric's text against v; a rerun replaces the element, so it is absent for a
+# moment, and the wait goes on until it is back (a null there is not an answer)
+_FIRST_METRIC = "document.querySelector('[data-testid=stMetricValue]')"
+_FIRST_METRIC_IS_NOT = (f"v => {{ const e = {_FIRST_METRIC}; "
+                        "return e !== null && e.innerText !== v; }")
+_FIRST_METRIC_IS = (f"v => {{ const e = {_FIRST_METRIC}; "
+                    "return e !== null && e.innerText === v; }")
+
+
 def metric_values(page) -> list[str]:
     return page.locator('[data-testid="stMetricValue"]').all_inner_texts()
 
@@ -75,7 +84,7 @@ def test_change_speed_updates_numbers_and_chart(server, browser, tmp_path):
     speed.fill("55")
     speed.press("Enter")
     page.wait_for_function(
-        "v => document.querySelector('[data-testid=\"stMetricValue\"]').innerText !== v",
+        _FIRST_METRIC_IS_NOT,
         arg=before_numbers[0], timeout=30_000)
     after_chart = wait_chart_changes(page, before_chart)
     after_numbers = metric_values(page)
@@ -98,7 +107,7 @@ def test_change_speed_updates_numbers_and_chart(server, browser, tmp_path):
     page.get_by_text("Source: surrogate").first.wait_for(timeout=30_000)
     # the rerun replaces the elements one by one: wait for the metric itself to come back
     page.wait_for_function(
-        "v => document.querySelector('[data-testid=\"stMetricValue\"]').innerText === v",
+        _FIRST_METRIC_IS,
         arg=before_numbers[0], timeout=30_000)
     assert metric_values(page)[0] == before_numbers[0]
     page.close()
