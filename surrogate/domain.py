@@ -143,28 +143,38 @@ for _j, (_lo, _hi) in enumerate(zip(_BANDS_HZ[:-1], _BANDS_HZ[1:], strict=True))
 N_PHYSICS = 2 + len(_BANDS_HZ) - 1
 
 
+def _profile_ft_one(shape: int, h: np.ndarray, length: np.ndarray,
+                    nu: np.ndarray) -> np.ndarray:
+    """Fourier transform (m^2) of the profiles of one shape at spatial frequencies ``nu`` > 0
+    (n, k) (1/m); the Watts arc is taken as a parabola (h / L <= 0.2: within a few per
+    cent)."""
+    if shape == 0:   # flat-top: trapezoid = rect(p + a) * rect(a) (convolution)
+        pa = (np.pi * (1 - _PLATEAU) / 2 * length) * nu
+        pw = (np.pi * (1 + _PLATEAU) / 2 * length) * nu
+        return (h / np.pi) * np.sin(pw) * np.sin(pa) / (pa * nu)
+    if shape == 1:   # half-sine: h sin^2(pi (x + L/2) / L) on [-L/2, L/2]
+        u = nu * length
+        den = (2 * np.pi) * u * (1 - u * u)
+        if den.all():
+            return (h * length) * np.sin(np.pi * u) / den
+        near = den == 0  # u = 1, where the transform is h L / 4
+        return np.where(near, h * length / 4,
+                        (h * length) * np.sin(np.pi * u) / np.where(near, 1, den))
+    u = np.pi * nu * length   # watts
+    return (2 * h * length) * (np.sin(u) - u * np.cos(u)) / (u * u * u)
+
+
 def _profile_ft(shape_idx: np.ndarray, h: np.ndarray, length: np.ndarray,
                 nu: np.ndarray) -> np.ndarray:
-    """Fourier transform (m^2) of the profiles at spatial frequencies ``nu`` > 0 (n, k)
-    (1/m); the Watts arc is taken as a parabola (h / L <= 0.2: within a few per cent)."""
+    """:func:`_profile_ft_one` of each row's shape (n, k)."""
+    first = int(shape_idx[0])
+    if (shape_idx == first).all():  # one scenario, or a batch of one shape
+        return _profile_ft_one(first, h, length, nu)
     out = np.empty_like(nu)
-    m = shape_idx == 0   # flat-top: trapezoid = rect(p + a) * rect(a) (convolution)
-    if m.any():
-        a = (1 - _PLATEAU) / 2 * length[m]
-        w = _PLATEAU * length[m] + a
-        pa, pw = np.pi * nu[m] * a, np.pi * nu[m] * w
-        out[m] = h[m] * w * (np.sin(pw) / pw) * (np.sin(pa) / pa)
-    m = shape_idx == 1   # half-sine: h sin^2(pi (x + L/2) / L) on [-L/2, L/2]
-    if m.any():
-        u = nu[m] * length[m]
-        den = 1 - u * u
-        near = np.abs(den) < 1e-9
-        val = np.sin(np.pi * u) / (np.pi * u * np.where(near, 1.0, den))
-        out[m] = h[m] * length[m] / 2 * np.where(near, 0.5, val)
-    m = shape_idx == 2   # watts
-    if m.any():
-        u = np.pi * nu[m] * length[m]
-        out[m] = 2 * h[m] * length[m] * (np.sin(u) - u * np.cos(u)) / u**3
+    for k in range(len(SHAPES)):
+        m = shape_idx == k
+        if m.any():
+            out[m] = _profile_ft_one(k, h[m], length[m], nu[m])
     return out
 
 
@@ -177,40 +187,52 @@ def _axle_dynamics(axle) -> np.ndarray:
     return m_u * w2 + s * m_s * w2 / (s - m_s * w2)
 
 
-_AXLE_A = tuple(_axle_dynamics(a).astype(np.complex64) for a in _AXLES)
+_AXLE_A = tuple(_axle_dynamics(a) for a in _AXLES)
 # float32 from here on: these are features, not results, and float32 sin / cos / log are
-# several times faster (batched prediction of 20,000 scenarios per second)
+# several times faster (batched prediction of 20,000 scenarios per second); real
+# arithmetic, since numpy's complex64 division and exp are several times slower again
 _FREQ32 = _FREQ_HZ.astype(np.float32)
-_OMEGA32 = _OMEGA.astype(np.float32)
-_DF32 = _DF_HZ.astype(np.float32)
-_BAND_SUM32 = _BAND_SUM.astype(np.float32)
+# per axle: Re A, (Im A)^2, -Im A, |A| and the tyre stiffness at factor 1
+_AXLE_PARTS32 = tuple(tuple(np.asarray(x, dtype=np.float32) for x in
+                            (a.real, a.imag**2, -a.imag, np.abs(a), ax[4]))
+                      for a, ax in zip(_AXLE_A, _AXLES, strict=True))
+_LAG_OMEGA32 = (-_OMEGA * _WHEELBASE_M).astype(np.float32)  # rear axle phase x speed
+# the peak force: 2 sum |F| df / static load; the band amplitude: sum |G|^2 df over a band
+_PEAK_DF32 = tuple((2 * _DF_HZ / s).astype(np.float32) for s in _STATIC_N)
+_BAND_DF32 = (_BAND_SUM * _DF_HZ[:, None]).astype(np.float32)
 
 
-def _tyre_force_tf(axle_index: int, tyre_factor: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(real, imaginary) part of the dynamic tyre force / road displacement (N/m) of a
-    linear quarter car, in real arithmetic (n, k)."""
-    a = _AXLE_A[axle_index]
-    ar, ai = a.real, a.imag
-    k_t = np.float32(_AXLES[axle_index][4]) * tyre_factor
-    dr = k_t - ar
-    g = -k_t / (dr * dr + ai * ai)
-    return g * (ar * dr - ai * ai), g * (ai * dr + ar * ai)
+def _tyre_force_tf(axle_index: int, tyre_factor: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(real part, imaginary part, modulus) of the dynamic tyre force / road displacement
+    (N/m) of a linear quarter car, -k_t A / (k_t - A) with k_t the tyre stiffness times
+    ``tyre_factor``, (n, k) each."""
+    a_re, a_im2, neg_a_im, a_abs, k_t1 = _AXLE_PARTS32[axle_index]
+    k_t = k_t1 * tyre_factor
+    d = a_re - k_t
+    q = 1 / (d * d + a_im2)   # 1 / |A - k_t|^2
+    kq = k_t * q
+    return kq * (a_re * d + a_im2), (k_t * kq) * neg_a_im, (k_t * a_abs) * np.sqrt(q)
 
 
 def _physics_raw(shape_idx: np.ndarray, cont: np.ndarray) -> np.ndarray:
-    h, length, v, tf = (cont[:, j:j + 1].astype(np.float32) for j in range(4))
-    z = np.abs(_profile_ft(shape_idx, h, length, _FREQ32 / v) / v)  # input time spectrum
-    fr_re, fr_im = _tyre_force_tf(0, tf)
-    rr_re, rr_im = _tyre_force_tf(1, tf)
-    peak_front = 2 * ((np.hypot(fr_re, fr_im) * z) @ _DF32) / np.float32(_STATIC_N[0])
-    peak_rear = 2 * ((np.hypot(rr_re, rr_im) * z) @ _DF32) / np.float32(_STATIC_N[1])
-    phase = _OMEGA32 * np.float32(_WHEELBASE_M) / v   # the rear axle, delayed by wheelbase / v
-    cos, sin = np.cos(phase), np.sin(phase)
-    g_re = fr_re + rr_re * cos + rr_im * sin
-    g_im = fr_im + rr_im * cos - rr_re * sin
-    energy = (g_re * g_re + g_im * g_im) * (z * z) * _DF32
-    bands = 0.5 * np.log(energy @ _BAND_SUM32 + np.float32(1e-6))
-    return np.column_stack([np.log(peak_front), np.log(peak_rear), bands]).astype(np.float64)
+    c = cont.astype(np.float32)
+    h, length, v, tf = c[:, 0:1], c[:, 1:2], c[:, 2:3], c[:, 3:4]
+    inv_v = 1 / v
+    z = np.abs(_profile_ft(shape_idx, h, length, _FREQ32 * inv_v)) * inv_v  # time spectrum
+    f_re, f_im, f_abs = _tyre_force_tf(0, tf)
+    r_re, r_im, r_abs = _tyre_force_tf(1, tf)
+    out = np.empty((len(c), N_PHYSICS), dtype=np.float32)
+    out[:, 0] = (f_abs * z) @ _PEAK_DF32[0]
+    out[:, 1] = (r_abs * z) @ _PEAK_DF32[1]
+    # the ground force: both axles, the rear one delayed by wheelbase / v
+    lag = _LAG_OMEGA32 * inv_v
+    cos, sin = np.cos(lag), np.sin(lag)
+    g_re = f_re + r_re * cos - r_im * sin
+    g_im = f_im + r_re * sin + r_im * cos
+    energy = (g_re * g_re + g_im * g_im) * (z * z)
+    out[:, 2:] = np.sqrt(energy @ _BAND_DF32 + np.float32(1e-6))
+    return np.log(out).astype(np.float64)
 
 
 N_FEATURES = N_BASE_FEATURES + N_PHYSICS
@@ -223,31 +245,31 @@ PHYSICS_FEATURE_NAMES = (
 def scenario_inputs(scenarios) -> tuple[np.ndarray, np.ndarray]:
     """(shape index (n,) int, continuous (n, 4) float SI) of a list of scenarios; raise for a
     shape the surrogate does not cover."""
-    n = len(scenarios)
-    shape_idx = np.empty(n, dtype=np.int64)
-    cont = np.empty((n, len(CONTINUOUS)))
-    for i, s in enumerate(scenarios):
-        if not isinstance(s, Scenario):
-            raise InputError(f"scenarios[{i}] = {s!r} must be a highfi.Scenario")
-        shape = s.hump.shape
-        if shape not in SHAPES:
-            raise InputError(f"shape = {shape!r} is not covered by the surrogate; allowed "
-                             f"values: {', '.join(SHAPES)} (use the full solver, highfi run)")
-        shape_idx[i] = SHAPES.index(shape)
-        cont[i] = (s.hump.height_m, s.hump.length_m, s.speed_m_s, s.tyre_factor)
+    if not all(isinstance(s, Scenario) for s in scenarios):
+        i, s = next((i, s) for i, s in enumerate(scenarios) if not isinstance(s, Scenario))
+        raise InputError(f"scenarios[{i}] = {s!r} must be a highfi.Scenario")
+    try:
+        shape_idx = np.fromiter((_SHAPE_INDEX[s.hump.shape] for s in scenarios),
+                                dtype=np.int64, count=len(scenarios))
+    except KeyError as exc:
+        raise InputError(f"shape = {exc.args[0]!r} is not covered by the surrogate; allowed "
+                         f"values: {', '.join(SHAPES)} (use the full solver, highfi run)"
+                         ) from None
+    cont = np.array([(s.hump.height_m, s.hump.length_m, s.speed_m_s, s.tyre_factor)
+                     for s in scenarios], dtype=float).reshape(len(scenarios), len(CONTINUOUS))
     return shape_idx, cont
+
+
+_SHAPE_INDEX = {shape: i for i, shape in enumerate(SHAPES)}
 
 
 def in_box(cont: np.ndarray, bounds: dict[str, tuple[float, float]] = BOUNDS,
            rtol: float = 1e-9) -> np.ndarray:
     """Boolean (n,): every continuous input within its bounds (with a relative tolerance
     for unit-conversion noise such as 70 / 3.6 * 3.6)."""
+    lo, hi = np.array([bounds[name] for name in CONTINUOUS]).T
     cont = np.atleast_2d(cont)
-    ok = np.ones(len(cont), dtype=bool)
-    for j, name in enumerate(CONTINUOUS):
-        lo, hi = bounds[name]
-        ok &= (cont[:, j] >= lo * (1 - rtol)) & (cont[:, j] <= hi * (1 + rtol))
-    return ok
+    return ((cont >= lo * (1 - rtol)) & (cont <= hi * (1 + rtol))).all(axis=1)
 
 
 def describe_outside(cont_row: np.ndarray, bounds: dict[str, tuple[float, float]] = BOUNDS
@@ -264,15 +286,16 @@ def describe_outside(cont_row: np.ndarray, bounds: dict[str, tuple[float, float]
     return out
 
 
-def features(shape_idx: np.ndarray, cont: np.ndarray) -> np.ndarray:
-    """Raw model features (n, N_FEATURES): one-hot shape, the natural log of the four
-    continuous inputs (SI), then the :data:`N_PHYSICS` physics features (see
+def features(shape_idx: np.ndarray, cont: np.ndarray, dtype=np.float64) -> np.ndarray:
+    """Raw model features (n, N_FEATURES) of type ``dtype``: one-hot shape, the natural log
+    of the four continuous inputs (SI), then the :data:`N_PHYSICS` physics features (see
     :func:`physics_features`), already mapped to about [-1, 1] over the training domain.
     The model scales the first seven to [-1, 1] with buffers of its own (the physics
-    columns get the identity scaling there)."""
+    columns get the identity scaling there). Computed in float64 and rounded once, so
+    float32 features equal float64 ones cast to float32."""
     shape_idx = np.asarray(shape_idx, dtype=np.int64)
     cont = np.atleast_2d(np.asarray(cont, dtype=float))
-    x = np.zeros((len(shape_idx), N_FEATURES))
+    x = np.zeros((len(shape_idx), N_FEATURES), dtype=dtype)
     x[np.arange(len(shape_idx)), shape_idx] = 1.0
     x[:, len(SHAPES):N_BASE_FEATURES] = np.log(cont)
     if len(shape_idx):
@@ -284,8 +307,8 @@ def physics_features(shape_idx: np.ndarray, cont: np.ndarray) -> np.ndarray:
     """The physics features (n, N_PHYSICS) of :func:`_physics_raw`, mapped linearly to
     [-1, 1] over a fixed sample of the default domain (:data:`BOUNDS`); a fixed map, so the
     features of a scenario do not depend on the data a model was trained on."""
-    return 2 * (_physics_raw(np.asarray(shape_idx, dtype=np.int64),
-                             np.asarray(cont, dtype=float)) - _PHYS_LO) / (_PHYS_HI - _PHYS_LO) - 1
+    raw = _physics_raw(np.asarray(shape_idx, dtype=np.int64), np.asarray(cont, dtype=float))
+    return raw * _PHYS_SCALE + _PHYS_OFFSET
 
 
 def _physics_range() -> tuple[np.ndarray, np.ndarray]:
@@ -301,6 +324,9 @@ def _physics_range() -> tuple[np.ndarray, np.ndarray]:
 
 
 _PHYS_LO, _PHYS_HI = _physics_range()
+# 2 (raw - lo) / (hi - lo) - 1 = raw * scale + offset
+_PHYS_SCALE = 2 / (_PHYS_HI - _PHYS_LO)
+_PHYS_OFFSET = -_PHYS_LO * _PHYS_SCALE - 1
 
 
 def bounds_to_json(bounds: dict[str, tuple[float, float]]) -> dict[str, list[float]]:

@@ -35,12 +35,14 @@ import os
 import shutil
 import tempfile
 import zipfile
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 from torch import nn
+from torch.nn import functional
 
 from highfi.errors import InputError
 from surrogate import domain
@@ -52,6 +54,7 @@ META_FILE = "meta.json"
 SAFETENSORS_FILE = "model.safetensors"
 TORCH_FILE = "weights.pt"
 ACTIVATIONS = {"silu": nn.SiLU, "gelu": nn.GELU, "tanh": nn.Tanh}
+ACTIVATION_FUNCTIONS = {"silu": functional.silu, "gelu": functional.gelu, "tanh": torch.tanh}
 
 
 @dataclass(frozen=True)
@@ -124,6 +127,43 @@ class Ensemble(nn.Module):
     def log_outputs(self, x: torch.Tensor) -> torch.Tensor:
         """Raw features -> ln of the indicators in m/s, (members, n, n_outputs)."""
         return self(x) * self.y_std + self.y_mean
+
+    def folded(self) -> FoldedEnsemble:
+        """The same function as :meth:`log_outputs` for prediction: the input scaling folded
+        into the first layer's weights and bias, the output standardisation into the
+        last's (in float64, then rounded to float32), detached plain tensors."""
+        ws = [w.detach().double() for w in self.weights]
+        bs = [b.detach().double() for b in self.biases]
+        # 2 (x - lo) / (hi - lo) - 1 = x * s + t
+        s = 2 / (self.x_hi.double() - self.x_lo.double())
+        t = -self.x_lo.double() * s - 1
+        bs[0] = bs[0] + torch.einsum("a,mab->mb", t, ws[0]).unsqueeze(1)
+        ws[0] = ws[0] * s[:, None]
+        std, mean = self.y_std.double(), self.y_mean.double()
+        ws[-1] = ws[-1] * std
+        bs[-1] = bs[-1] * std + mean
+        return FoldedEnsemble(tuple(w.float().contiguous() for w in ws),
+                              tuple(b.float().contiguous() for b in bs),
+                              ACTIVATION_FUNCTIONS[self.config.activation])
+
+
+@dataclass(frozen=True)
+class FoldedEnsemble:
+    """An :class:`Ensemble` reduced to its layers for prediction (:meth:`Ensemble.folded`):
+    raw features (n, n_features) -> ln of the indicators in m/s (members, n, n_outputs).
+    One ``baddbmm`` per layer and the activation between them, without the module
+    machinery (which costs more than the arithmetic for one scenario)."""
+
+    weights: tuple[torch.Tensor, ...]   # (members, in, out) per layer
+    biases: tuple[torch.Tensor, ...]    # (members, 1, out) per layer
+    activation: Callable[[torch.Tensor], torch.Tensor]
+
+    def __call__(self, x: torch.Tensor) -> torch.Tensor:
+        h = x.unsqueeze(0).expand(len(self.weights[0]), -1, -1)
+        act = self.activation
+        for w, b in zip(self.weights[:-1], self.biases[:-1], strict=True):
+            h = act(torch.baddbmm(b, h, w))
+        return torch.baddbmm(self.biases[-1], h, self.weights[-1])
 
 
 # ----------------------------------------------------------------------- checkpoints

@@ -76,14 +76,17 @@ class SurrogateModel:
 
     ``threads`` (default 1): torch threads used by a prediction. These matrices are small;
     on a shared CPU more threads mostly wait for each other (measured on the 2-core
-    machine: 40 ms for one scenario with 2 threads, 0.5 ms with 1). None keeps torch's
-    setting.
+    machine: 40 ms for one scenario with 2 threads, 0.5 ms with 1). A batch of 20,000
+    took 2.3 s on 2 threads against 0.6-0.8 s on 1: between torch's calls the features'
+    numpy (OpenBLAS) threads and torch's OpenMP threads spin for the same two cores,
+    although the network's pass alone is twice as fast on 2. None keeps torch's setting.
     """
 
     threads: int | None = 1
 
     def __init__(self, ensemble: Ensemble, meta: dict, path: Path | None = None) -> None:
         self.ensemble = ensemble.eval()
+        self._net = ensemble.folded()  # the weights do not change after loading
         self.meta = meta
         self.path = path
         self.soil: str = meta["soil"]
@@ -110,22 +113,32 @@ class SurrogateModel:
 
     def predict_arrays(self, shape_idx, cont, *, vehicle_ok=None) -> Prediction:
         """Prediction for (shape index (n,), continuous SI inputs (n, 4)) as arrays."""
+        shape_idx = np.atleast_1d(np.asarray(shape_idx, dtype=np.int64))
         cont = np.atleast_2d(np.asarray(cont, dtype=float))
-        x = torch.from_numpy(domain.features(np.asarray(shape_idx), cont).astype(np.float32))
-        n = len(x)
-        mean = torch.empty(n, domain.N_OUTPUTS)
-        spread = torch.empty(n, domain.N_OUTPUTS)
+        n = len(cont)
+        mean = np.empty((n, domain.N_OUTPUTS), dtype=np.float32)
+        spread = np.empty((n, domain.N_OUTPUTS), dtype=np.float32)
+        inv_members = np.float32(1 / self.ensemble.config.n_members)
         with torch.inference_mode(), _torch_threads(self.threads):
-            # blocks of rows small enough for the activations to stay in cache
+            # blocks of rows small enough for the features and the activations to stay in
+            # cache
             for a in range(0, n, CHUNK_ROWS):
-                logs = self.ensemble.log_outputs(x[a:a + CHUNK_ROWS])
-                m = logs.mean(dim=0)
-                d = logs - m
-                # (torch.std_mean over dim 0 is ~10x slower than this on CPU)
-                mean[a:a + CHUNK_ROWS] = m
-                spread[a:a + CHUNK_ROWS] = (d * d).mean(dim=0).sqrt()
-            value = torch.exp(mean.double()).numpy()
-            spread = spread.numpy()
+                rows = slice(a, a + CHUNK_ROWS)
+                x = domain.features(shape_idx[rows], cont[rows], dtype=np.float32)
+                logs = self._net(torch.from_numpy(x)).numpy()
+                # the members' mean and standard deviation, summed member by member in
+                # place (numpy: half the time of torch's mean for one scenario, and
+                # torch.std_mean over dim 0 is ~10x slower)
+                m = mean[rows]
+                np.add.reduce(logs, axis=0, out=m)
+                m *= inv_members
+                logs -= m
+                logs *= logs
+                s = spread[rows]
+                np.add.reduce(logs, axis=0, out=s)
+                s *= inv_members
+                np.sqrt(s, out=s)
+        value = np.exp(mean, dtype=np.float64)
         in_box = domain.in_box(cont, self.bounds)
         ok = in_box & (spread.max(axis=1) <= self.spread_threshold)
         if vehicle_ok is not None:
@@ -169,19 +182,19 @@ class SurrogateModel:
         pct = interval_suffix(self.interval_level)
         dist = domain.DISTANCES
         comps = domain.OUT_COMPONENTS
-        out = []
-        for i, s in enumerate(scenarios):
-            v = val[i]
-            out.append(Result(
-                s, dist,
-                {c: v[0, j] for j, c in enumerate(comps)},
-                {c: v[1, j] for j, c in enumerate(comps)},
-                source="surrogate",
-                in_domain=bool(pred.in_domain[i]),
-                uncertainty={"ppv_rel": ppv_rel[i]} if half is None else
-                {"ppv_rel": ppv_rel[i], f"ppv_rel_{pct}": half[i, 0],
-                 f"kbf_max_rel_{pct}": half[i, 1]},
-            ))
+        # rows of (n, 23) blocks, cut once per block (per-scenario indexing costs more)
+        ppv = [dict(zip(comps, row, strict=True))
+               for row in zip(*(val[:, 0, j] for j in range(N_C)), strict=True)]
+        kbf = [dict(zip(comps, row, strict=True))
+               for row in zip(*(val[:, 1, j] for j in range(N_C)), strict=True)]
+        if half is None:
+            unc = [{"ppv_rel": r} for r in ppv_rel]
+        else:
+            unc = [{"ppv_rel": r, f"ppv_rel_{pct}": hp, f"kbf_max_rel_{pct}": hk}
+                   for r, hp, hk in zip(ppv_rel, half[:, 0], half[:, 1], strict=True)]
+        in_domain = pred.in_domain.tolist()
+        out = [Result(s, dist, p, k, source="surrogate", in_domain=ok, uncertainty=u)
+               for s, p, k, ok, u in zip(scenarios, ppv, kbf, in_domain, unc, strict=True)]
         return out, pred
 
     def domain_report(self, scenario: Scenario) -> list[str]:

@@ -90,6 +90,85 @@ def test_features_layout_and_physics_features():
     assert domain.features(np.zeros(0, int), np.zeros((0, 4))).shape == (0, domain.N_FEATURES)
 
 
+def test_folded_ensemble_equals_the_module():
+    """The prediction path's ensemble (input scaling and output standardisation folded into
+    the first and last layers, no module dispatch) against the module's own forward pass,
+    for each activation, with scalers far from the identity."""
+    from surrogate.model import ACTIVATIONS, Ensemble, ModelConfig
+
+    rng = np.random.default_rng(5)
+    x = torch.as_tensor(rng.uniform(-4, 3, (300, domain.N_FEATURES)), dtype=torch.float32)
+    for act in ACTIVATIONS:
+        torch.manual_seed(1)
+        ens = Ensemble(ModelConfig(hidden=(48, 32), n_members=3, activation=act)).eval()
+        lo = rng.uniform(-4, -1, domain.N_FEATURES)
+        ens.set_scalers(lo, lo + rng.uniform(0.5, 6, domain.N_FEATURES),
+                        rng.uniform(-18, -8, domain.N_OUTPUTS),
+                        rng.uniform(0.2, 3, domain.N_OUTPUTS))
+        with torch.inference_mode():
+            ref = ens.log_outputs(x).numpy()
+            got = ens.folded()(x).numpy()
+        assert got.shape == ref.shape == (3, 300, domain.N_OUTPUTS)
+        # float32 rounding of ln values of about 10-20 (one ulp ~ 1e-6)
+        np.testing.assert_allclose(got, ref, rtol=0, atol=2e-5)
+
+
+def test_profile_transform_matches_quadrature():
+    """The closed-form Fourier transforms of the physics features against a numerical
+    integral of the road profile itself (highfi.road.Hump.z; the Watts arc against its
+    parabola, which the features use, and against the arc within a few per cent), in float64,
+    batched with mixed shapes and one shape at a time, including the half-sine's removable
+    singularity at nu L = 1."""
+    cases = [(0, 0.054, 1.7), (0, 0.2, 8.0), (1, 0.1, 2.0), (1, 0.03, 6.5),
+             (2, 0.075, 3.7), (2, 0.2, 1.0)]
+    nu = np.array([0.02, 0.13, 0.5, 1.0 / 2.0, 1.0, 2.7])  # 1/m; 1/2.0: nu L = 1 for case 2
+
+    def quad(z, half_length):
+        x = np.linspace(-half_length, half_length, 400_001)
+        # the profiles are even: the transform is the cosine integral
+        return np.trapezoid(z(x)[None, :] * np.cos(2 * np.pi * nu[:, None] * x), x, axis=1)
+
+    shape_idx = np.array([c[0] for c in cases])
+    h = np.array([[c[1]] for c in cases])
+    length = np.array([[c[2]] for c in cases])
+    got = domain._profile_ft(shape_idx, h, length, np.tile(nu, (len(cases), 1)))
+    for row, (k, hk, lk) in enumerate(cases):
+        hump = Hump(domain.SHAPES[k], hk, lk)
+        one = domain._profile_ft(np.array([k]), h[row:row + 1], length[row:row + 1], nu[None])[0]
+        np.testing.assert_array_equal(one, got[row])  # one shape alone = in a mixed batch
+        if k == 2:
+            def parabola(x, hk=hk, lk=lk):
+                return np.where(np.abs(x) <= lk / 2, hk * (1 - (2 * x / lk) ** 2), 0)
+
+            ref = quad(parabola, lk / 2)
+            arc = quad(hump.z, lk / 2)
+            # the parabola for the arc: the areas differ by 3.0 % at the box's steepest
+            # hump (h / L = 0.2), by 0.03 % at h / L = 0.02
+            assert abs(got[row, 0] / arc[0] - 1) < (0.035 if hk / lk > 0.1 else 0.001)
+        else:
+            ref = quad(hump.z, lk / 2)
+        np.testing.assert_allclose(got[row], ref, rtol=0, atol=1e-6 * hk * lk)
+
+
+def test_tyre_force_transfer_is_the_quarter_car_solution():
+    """Dynamic tyre force per unit road displacement of the physics features against the
+    2-DoF quarter car solved directly: k_t (1 - z_u) from the complex linear system of the
+    sprung and unsprung masses."""
+    tf = 1.7
+    for axle, (m_s, m_u, k_s, c_s, k_t1) in enumerate(domain._AXLES):
+        re, im, mod = domain._tyre_force_tf(axle, np.array([[tf]], dtype=np.float32))
+        k_t = k_t1 * tf
+        ref = []
+        for om in domain._OMEGA:
+            s = k_s + 1j * om * c_s
+            k = np.array([[s - m_s * om**2, -s], [-s, s + k_t - m_u * om**2]])
+            _, z_u = np.linalg.solve(k, [0, k_t])
+            ref.append(k_t * (1 - z_u))
+        ref = np.array(ref)
+        np.testing.assert_allclose(re[0] + 1j * im[0], ref, rtol=2e-5)  # float32 features
+        np.testing.assert_allclose(mod[0], np.abs(ref), rtol=2e-5)  # float32 features
+
+
 # --------------------------------------------------------------------------- accuracy
 
 def test_trained_ensemble_accuracy_and_beats_knn(trained):

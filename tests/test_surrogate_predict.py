@@ -49,15 +49,19 @@ def model(model_dir):
 # ----------------------------------------------------------------------------- predict
 
 def test_batched_equals_one_by_one(model):
-    scenarios = design(64, seed=11)
+    from surrogate.predict import CHUNK_ROWS
+
+    n = CHUNK_ROWS + 6  # two blocks of rows, the second a short one; shapes mixed
+    scenarios = design(n, seed=11)
     batch = model.predict(scenarios)
-    single = [model.predict([s])[0] for s in scenarios]
-    assert len(batch) == 64
-    for b, s in zip(batch, single, strict=True):
+    assert len(batch) == n
+    rows = [*range(0, n, 16), CHUNK_ROWS - 1, CHUNK_ROWS, n - 1]
+    single = [model.predict([scenarios[i]])[0] for i in rows]
+    for b, s in zip((batch[i] for i in rows), single, strict=True):
         assert b.scenario == s.scenario and b.in_domain == s.in_domain
         for c in ("x", "y", "z", "max"):
-            # one float32 pass over 64 rows or over 1: equal to the float32 rounding of the
-            # ln outputs (|ln y| ~ 17, one ulp ~ 2e-6), i.e. a few ulps
+            # one float32 pass over 1,024 rows or over 1: equal to the float32 rounding of
+            # the ln outputs (|ln y| ~ 17, one ulp ~ 2e-6), i.e. a few ulps
             np.testing.assert_allclose(b.ppv_m_s[c], s.ppv_m_s[c], rtol=1e-5, atol=0)
             np.testing.assert_allclose(b.kbf_max_m_s[c], s.kbf_max_m_s[c], rtol=1e-5, atol=0)
         np.testing.assert_allclose(b.uncertainty["ppv_rel"], s.uncertainty["ppv_rel"],
@@ -132,6 +136,8 @@ def test_refuses_what_it_cannot_predict(model):
         model.predict([tab])
     with pytest.raises(InputError, match="list of Scenario"):
         model.predict(Scenario.from_dict(SEED_CASE))
+    with pytest.raises(InputError, match=r"scenarios\[1\] = .* must be a highfi.Scenario"):
+        model.predict([Scenario.from_dict(SEED_CASE), SEED_CASE])
 
 
 # --------------------------------------------------------------------------------- CLI
