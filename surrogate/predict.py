@@ -193,7 +193,9 @@ class SurrogateModel:
             unc = [{"ppv_rel": r, f"ppv_rel_{pct}": hp, f"kbf_max_rel_{pct}": hk}
                    for r, hp, hk in zip(ppv_rel, half[:, 0], half[:, 1], strict=True)]
         in_domain = pred.in_domain.tolist()
-        out = [Result(s, dist, p, k, source="surrogate", in_domain=ok, uncertainty=u)
+        # positional: Result(scenario, distances_m, ppv_m_s, kbf_max_m_s, source, in_domain,
+        # uncertainty), half the cost of keywords per object
+        out = [Result(s, dist, p, k, "surrogate", ok, u)
                for s, p, k, ok, u in zip(scenarios, ppv, kbf, in_domain, unc, strict=True)]
         return out, pred
 
