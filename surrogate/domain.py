@@ -153,13 +153,16 @@ def _profile_ft_one(shape: int, h: np.ndarray, length: np.ndarray,
         pw = (np.pi * (1 + _PLATEAU) / 2 * length) * nu
         return (h / np.pi) * np.sin(pw) * np.sin(pa) / (pa * nu)
     if shape == 1:   # half-sine: h sin^2(pi (x + L/2) / L) on [-L/2, L/2]
+        # sin(pi u) = sin(pi (1 - u)): the zero of numerator and denominator at u = 1 then
+        # cancels to rounding also a few ulps away from it
         u = nu * length
-        den = (2 * np.pi) * u * (1 - u * u)
+        one_minus_u = 1 - u
+        num = (h * length) * np.sin(np.pi * one_minus_u)
+        den = (2 * np.pi) * u * one_minus_u * (1 + u)
         if den.all():
-            return (h * length) * np.sin(np.pi * u) / den
+            return num / den
         near = den == 0  # u = 1, where the transform is h L / 4
-        return np.where(near, h * length / 4,
-                        (h * length) * np.sin(np.pi * u) / np.where(near, 1, den))
+        return np.where(near, h * length / 4, num / np.where(near, 1, den))
     u = np.pi * nu * length   # watts
     return (2 * h * length) * (np.sin(u) - u * np.cos(u)) / (u * u * u)
 
@@ -167,6 +170,8 @@ def _profile_ft_one(shape: int, h: np.ndarray, length: np.ndarray,
 def _profile_ft(shape_idx: np.ndarray, h: np.ndarray, length: np.ndarray,
                 nu: np.ndarray) -> np.ndarray:
     """:func:`_profile_ft_one` of each row's shape (n, k)."""
+    if len(shape_idx) == 0:
+        return np.empty_like(nu)
     first = int(shape_idx[0])
     if (shape_idx == first).all():  # one scenario, or a batch of one shape
         return _profile_ft_one(first, h, length, nu)
@@ -243,18 +248,22 @@ PHYSICS_FEATURE_NAMES = (
 
 
 def scenario_inputs(scenarios) -> tuple[np.ndarray, np.ndarray]:
-    """(shape index (n,) int, continuous (n, 4) float SI) of a list of scenarios; raise for a
-    shape the surrogate does not cover."""
-    if not all(isinstance(s, Scenario) for s in scenarios):
-        i, s = next((i, s) for i, s in enumerate(scenarios) if not isinstance(s, Scenario))
-        raise InputError(f"scenarios[{i}] = {s!r} must be a highfi.Scenario")
+    """(shape index (n,) int, continuous (n, 4) float SI) of a list of scenarios; raise for
+    the first entry that is not a Scenario or has a shape the surrogate does not cover."""
     try:
+        if not all(isinstance(s, Scenario) for s in scenarios):
+            raise TypeError
         shape_idx = np.fromiter((_SHAPE_INDEX[s.hump.shape] for s in scenarios),
                                 dtype=np.int64, count=len(scenarios))
-    except KeyError as exc:
-        raise InputError(f"shape = {exc.args[0]!r} is not covered by the surrogate; allowed "
-                         f"values: {', '.join(SHAPES)} (use the full solver, highfi run)"
-                         ) from None
+    except (TypeError, KeyError):
+        for i, s in enumerate(scenarios):
+            if not isinstance(s, Scenario):
+                raise InputError(f"scenarios[{i}] = {s!r} must be a highfi.Scenario") from None
+            if s.hump.shape not in _SHAPE_INDEX:
+                raise InputError(f"scenarios[{i}]: shape = {s.hump.shape!r} is not covered by "
+                                 f"the surrogate; allowed values: {', '.join(SHAPES)} (use the "
+                                 "full solver, highfi run)") from None
+        raise
     cont = np.array([(s.hump.height_m, s.hump.length_m, s.speed_m_s, s.tyre_factor)
                      for s in scenarios], dtype=float).reshape(len(scenarios), len(CONTINUOUS))
     return shape_idx, cont

@@ -54,7 +54,9 @@ META_FILE = "meta.json"
 SAFETENSORS_FILE = "model.safetensors"
 TORCH_FILE = "weights.pt"
 ACTIVATIONS = {"silu": nn.SiLU, "gelu": nn.GELU, "tanh": nn.Tanh}
+# the same functions for the prediction path (Ensemble.folded)
 ACTIVATION_FUNCTIONS = {"silu": functional.silu, "gelu": functional.gelu, "tanh": torch.tanh}
+assert ACTIVATION_FUNCTIONS.keys() == ACTIVATIONS.keys()
 
 
 @dataclass(frozen=True)

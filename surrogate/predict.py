@@ -86,7 +86,9 @@ class SurrogateModel:
 
     def __init__(self, ensemble: Ensemble, meta: dict, path: Path | None = None) -> None:
         self.ensemble = ensemble.eval()
-        self._net = ensemble.folded()  # the weights do not change after loading
+        # what predict_arrays evaluates: a copy of the weights taken now (a model is not
+        # trained further once loaded; log_members reads the module itself)
+        self._net = ensemble.folded()
         self.meta = meta
         self.path = path
         self.soil: str = meta["soil"]
@@ -116,6 +118,12 @@ class SurrogateModel:
         shape_idx = np.atleast_1d(np.asarray(shape_idx, dtype=np.int64))
         cont = np.atleast_2d(np.asarray(cont, dtype=float))
         n = len(cont)
+        if shape_idx.shape != (n,) or cont.shape[1] != len(domain.CONTINUOUS):
+            raise InputError(f"shape_idx {shape_idx.shape} and cont {cont.shape} must be "
+                             f"(n,) and (n, {len(domain.CONTINUOUS)})")
+        if n and not (0 <= shape_idx.min() and shape_idx.max() < len(domain.SHAPES)):
+            raise InputError(f"shape_idx = {shape_idx.min()}..{shape_idx.max()}: allowed "
+                             f"values 0..{len(domain.SHAPES) - 1} ({', '.join(domain.SHAPES)})")
         mean = np.empty((n, domain.N_OUTPUTS), dtype=np.float32)
         spread = np.empty((n, domain.N_OUTPUTS), dtype=np.float32)
         inv_members = np.float32(1 / self.ensemble.config.n_members)

@@ -81,6 +81,9 @@ def test_features_layout_and_physics_features():
     phys = x[:, domain.N_BASE_FEATURES:]
     assert phys.shape[1] == len(domain.PHYSICS_FEATURE_NAMES) == domain.N_PHYSICS
     assert np.all(np.abs(phys) < 1.5)                      # about [-1, 1] over the box
+    # float32 features are the float64 ones rounded once (what prediction uses)
+    np.testing.assert_array_equal(domain.features(shape, cont, dtype=np.float32),
+                                  x.astype(np.float32))
     one = np.vstack([domain.features(shape[i:i + 1], cont[i:i + 1]) for i in range(20)])
     assert np.allclose(one, x[:20], rtol=1e-6, atol=1e-6)  # a row does not depend on others
     # the linear peak tyre force grows with height, and the rear axle's with speed
@@ -88,6 +91,36 @@ def test_features_layout_and_physics_features():
     up = domain.features([0], base * [2, 1, 1, 1])[0, domain.N_BASE_FEATURES]
     assert up > domain.features([0], base)[0, domain.N_BASE_FEATURES]
     assert domain.features(np.zeros(0, int), np.zeros((0, 4))).shape == (0, domain.N_FEATURES)
+
+
+def test_physics_features_against_a_complex_reference():
+    """The float32 physics features against the same linear picture in complex128, written
+    out directly: tyre force F = -k_t A / (k_t - A) of each axle, ground force
+    G = F_front + F_rear exp(-i w wheelbase / v), peak = 2 sum |F| |Z| df / static load,
+    band = sqrt(sum |G|^2 |Z|^2 df) over each band."""
+    rng = np.random.default_rng(8)
+    n = 60
+    lo = np.array([domain.BOUNDS[k][0] for k in domain.CONTINUOUS])
+    hi = np.array([domain.BOUNDS[k][1] for k in domain.CONTINUOUS])
+    cont = lo + (hi - lo) * rng.random((n, 4))
+    shape = rng.integers(0, len(domain.SHAPES), n)
+    got = domain._physics_raw(shape, cont)
+    f, df, w = domain._FREQ_HZ, domain._DF_HZ, domain._OMEGA
+    for i in range(n):
+        h, length, v, tf = cont[i]
+        z = np.abs(domain._profile_ft(shape[i:i + 1], np.array([[h]]), np.array([[length]]),
+                                      f[None] / v)[0]) / v
+        forces = [-a[4] * tf * domain._axle_dynamics(a) / (a[4] * tf - domain._axle_dynamics(a))
+                  for a in domain._AXLES]
+        peaks = [2 * np.sum(np.abs(fa) * z * df) / s for fa, s in
+                 zip(forces, domain._STATIC_N, strict=True)]
+        g = forces[0] + forces[1] * np.exp(-1j * w * domain._WHEELBASE_M / v)
+        e = np.abs(g) ** 2 * z**2 * df
+        bands = [np.sqrt(e[(f >= a) & (f < b)].sum() + 1e-6)
+                 for a, b in zip(domain._BANDS_HZ[:-1], domain._BANDS_HZ[1:], strict=True)]
+        # float32 against complex128: 2e-5 in ln at most on these 60 (the opposite phase
+        # sign of the rear axle is off by 0.96)
+        np.testing.assert_allclose(got[i], np.log([*peaks, *bands]), rtol=0, atol=2e-4)
 
 
 def test_folded_ensemble_equals_the_module():
@@ -98,9 +131,9 @@ def test_folded_ensemble_equals_the_module():
 
     rng = np.random.default_rng(5)
     x = torch.as_tensor(rng.uniform(-4, 3, (300, domain.N_FEATURES)), dtype=torch.float32)
-    for act in ACTIVATIONS:
+    for act, hidden in [(a, (48, 32)) for a in ACTIVATIONS] + [("silu", ())]:
         torch.manual_seed(1)
-        ens = Ensemble(ModelConfig(hidden=(48, 32), n_members=3, activation=act)).eval()
+        ens = Ensemble(ModelConfig(hidden=hidden, n_members=3, activation=act)).eval()
         lo = rng.uniform(-4, -1, domain.N_FEATURES)
         ens.set_scalers(lo, lo + rng.uniform(0.5, 6, domain.N_FEATURES),
                         rng.uniform(-18, -8, domain.N_OUTPUTS),
@@ -121,7 +154,7 @@ def test_profile_transform_matches_quadrature():
     singularity at nu L = 1."""
     cases = [(0, 0.054, 1.7), (0, 0.2, 8.0), (1, 0.1, 2.0), (1, 0.03, 6.5),
              (2, 0.075, 3.7), (2, 0.2, 1.0)]
-    nu = np.array([0.02, 0.13, 0.5, 1.0 / 2.0, 1.0, 2.7])  # 1/m; 1/2.0: nu L = 1 for case 2
+    nu = np.array([0.02, 0.13, 0.37, 1.0 / 2.0, 1.0, 2.7])  # 1/m; 1/2.0: nu L = 1, case 2
 
     def quad(z, half_length):
         x = np.linspace(-half_length, half_length, 400_001)

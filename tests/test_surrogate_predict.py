@@ -64,9 +64,17 @@ def test_batched_equals_one_by_one(model):
             # the ln outputs (|ln y| ~ 17, one ulp ~ 2e-6), i.e. a few ulps
             np.testing.assert_allclose(b.ppv_m_s[c], s.ppv_m_s[c], rtol=1e-5, atol=0)
             np.testing.assert_allclose(b.kbf_max_m_s[c], s.kbf_max_m_s[c], rtol=1e-5, atol=0)
+        # the spread is a difference of those ln values: a few of their ulps, absolute
+        # (the earlier atol of 1e-6 was half an ulp; 1,030 rows found a 2e-6)
         np.testing.assert_allclose(b.uncertainty["ppv_rel"], s.uncertainty["ppv_rel"],
-                                   rtol=1e-4, atol=1e-6)
+                                   rtol=0, atol=6e-6)
     assert model.predict([]) == []
+    # over both blocks, the mean and spread equal the members' of the module's own pass
+    members = model.log_members(*_inputs(scenarios))
+    arrays = model.predict_arrays(*_inputs(scenarios))
+    np.testing.assert_allclose(np.log(arrays.value_m_s), members.mean(axis=0), rtol=0,
+                               atol=2e-5)
+    np.testing.assert_allclose(arrays.spread, members.std(axis=0), rtol=0, atol=2e-5)
     # the results with the arrays of the same pass (what the app reads the band from)
     results, pred = model.predict_with_arrays(scenarios)
     assert [r.to_dict() for r in results] == [r.to_dict() for r in batch]
@@ -132,8 +140,13 @@ def test_refuses_what_it_cannot_predict(model):
     with pytest.raises(InputError, match="trained for soil 'ducarne2017'"):
         model.predict([Scenario.from_dict(SEED_CASE | {"soil": "example-site"})])
     tab = Scenario(Hump.from_table([-1, 0, 1], [0, 0.05, 0]), 8.0)
-    with pytest.raises(InputError, match="not covered by the surrogate"):
-        model.predict([tab])
+    with pytest.raises(InputError, match=r"scenarios\[0\]: shape = 'tabulated' is not covered"):
+        model.predict([tab, SEED_CASE])  # the first bad entry is named
+    shape_idx, cont = _inputs([Scenario.from_dict(SEED_CASE)] * 2)
+    with pytest.raises(InputError, match="shape_idx = 0..3: allowed values 0..2"):
+        model.predict_arrays(np.array([0, 3]), cont)
+    with pytest.raises(InputError, match=r"must be \(n,\) and \(n, 4\)"):
+        model.predict_arrays(shape_idx[:1], cont)
     with pytest.raises(InputError, match="list of Scenario"):
         model.predict(Scenario.from_dict(SEED_CASE))
     with pytest.raises(InputError, match=r"scenarios\[1\] = .* must be a highfi.Scenario"):
