@@ -77,9 +77,10 @@ class SurrogateModel:
     ``threads`` (default 1): torch threads used by a prediction. These matrices are small;
     on a shared CPU more threads mostly wait for each other (measured on the 2-core
     machine: 40 ms for one scenario with 2 threads, 0.5 ms with 1). A batch of 20,000
-    took 2.3 s on 2 threads against 0.6-0.8 s on 1: between torch's calls the features'
-    numpy (OpenBLAS) threads and torch's OpenMP threads spin for the same two cores,
-    although the network's pass alone is twice as fast on 2. None keeps torch's setting.
+    took 2.3 s on 2 threads against 0.6-0.8 s on 1 (1.1-1.5 s with numpy's OpenBLAS held
+    to one thread): torch's OpenMP threads spin while the features' numpy work runs between
+    its calls, although the network's pass alone is twice as fast on 2. None keeps
+    torch's setting.
     """
 
     threads: int | None = 1
