@@ -128,7 +128,7 @@ def cmd_train(args) -> int:
     bar = None if args.quiet else epoch_bar(config.max_epochs)
     try:
         out = train_dir(args.data, args.out, config, weights_format=args.weights_format,
-                        progress=bar)
+                        progress=bar, column_weights_from=args.column_weights_from)
     finally:
         if bar is not None:
             bar.close()
@@ -234,6 +234,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--weights-format", choices=("auto", "safetensors", "torch"),
                    default="auto", help="model.safetensors or weights.pt (auto: safetensors "
                    "when installed)")
+    p.add_argument("--column-weights-from", metavar="MODEL", default=None,
+                   help="weigh each output's error in the loss by this model's (directory "
+                   "or soil id) median error on the validation scenarios; the model must "
+                   "have the same split (default: equal weights)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     _add_training(p)
     p.set_defaults(func=cmd_train)

@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import asdict, dataclass
 
 from highfi.errors import InputError, check_range
 
@@ -35,6 +36,9 @@ class TrainConfig:
     interval_level: float = 0.95      # the calibrated interval (split conformal, validation)
     max_seconds: float | None = None  # wall-time cap (a safety net: a run stopped by it is
     #                                   not reproducible; history records "stopped_by")
+    column_weights: tuple[float, ...] | None = None  # per output, multiply its |ln error|
+    #                                   in the loss (normalised to mean 1); None: all 1.
+    #                                   See surrogate.train.validation_column_weights
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
@@ -47,6 +51,28 @@ class TrainConfig:
         check_range("max_epochs", self.max_epochs, 1, 1e7, "epochs")
         check_range("interval_level", self.interval_level, 0.0, 1.0, "(-)", lo_open=True,
                     hi_open=True)
+        if self.column_weights is not None:
+            w = tuple(float(v) for v in self.column_weights)
+            bad = [(i, v) for i, v in enumerate(w) if not (math.isfinite(v) and v > 0)]
+            if not w:
+                raise InputError("column_weights is empty: give one weight per output, or "
+                                 "None for equal weights")
+            if bad:
+                i, v = bad[0]
+                raise InputError(f"column_weights[{i}] = {v} is not allowed: every weight "
+                                 "must be a finite number > 0 (-)")
+            mean = sum(w) / len(w)
+            object.__setattr__(self, "column_weights", tuple(v / mean for v in w))
+
+    def to_json(self) -> dict:
+        """The hyperparameters as stored in meta.json (``column_weights`` only when set, so
+        that older records compare equal)."""
+        out = asdict(self) | {"hidden": list(self.hidden)}
+        if self.column_weights is None:
+            del out["column_weights"]
+        else:
+            out["column_weights"] = list(self.column_weights)
+        return out
 
     @property
     def model_config(self):

@@ -33,7 +33,7 @@ import json
 import shutil
 import tempfile
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import dataclass, field, replace
 from datetime import UTC, datetime
 from pathlib import Path
 
@@ -283,8 +283,7 @@ def retrain(soil_file: str | Path, *, work: str | Path | None = None, n: int = 4
     (work / "stages").mkdir(parents=True, exist_ok=True)
     params = {"soil_id": soil.id, "soil_sha256": _file_sha256(soil_file), "n": int(n),
               "x_by_reciprocity": bool(x_by_reciprocity),
-              "seed": int(seed), "train_config": asdict(config) | {"hidden":
-                                                                   list(config.hidden)}}
+              "seed": int(seed), "train_config": config.to_json()}
     ppath = work / "retrain.json"
     if ppath.exists():
         old = json.loads(ppath.read_text())

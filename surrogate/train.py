@@ -15,6 +15,12 @@ conditional median, the statistic of the accuracy target (``benchmarks/surrogate
 ``loss="mse"`` is the mean squared error of the standardised logs, the earlier default
 (a checkpoint's meta.json ``train_config.loss`` says which; absent means mse). Early
 stopping uses the same loss on the validation rows.
+
+``column_weights`` multiply each output's |ln error| in the loss. The target is met or
+missed in the worst cells, so :func:`validation_column_weights` weighs each output by an
+earlier model's median error on the validation rows (``surrogate train
+--column-weights-from MODEL_DIR``): in docs/surrogate.md, Diagnosis item 10, that took 6-8 %
+off the worst median and the worst p95 of one member at the same overall median.
 """
 
 from __future__ import annotations
@@ -23,7 +29,7 @@ import copy
 import math
 import time
 from collections.abc import Callable
-from dataclasses import asdict
+from dataclasses import replace
 from datetime import UTC, datetime
 from pathlib import Path
 
@@ -34,9 +40,9 @@ from highfi.errors import InputError, check_range
 from surrogate import domain
 from surrogate.config import LOSSES, TrainConfig
 from surrogate.dataset import arrays, dataset_hash, load_dataset, write_json
-from surrogate.metrics import conformal_factor, error_summary, interval_summary
+from surrogate.metrics import conformal_factor, error_summary, interval_summary, relative_error
 from surrogate.model import META_FILE, Ensemble, save_checkpoint, versions
-from surrogate.predict import SurrogateModel
+from surrogate.predict import SurrogateModel, load_model
 
 
 def split_of(scenario_index: np.ndarray, seed: int, val_fraction: float,
@@ -100,15 +106,55 @@ def fit(x_train: np.ndarray, y_train: np.ndarray, x_val: np.ndarray, y_val: np.n
         torch.use_deterministic_algorithms(old_det)
 
 
-def _loss_function(name: str, y_std: torch.Tensor) -> Callable:
+def _loss_function(name: str, y_std: torch.Tensor,
+                   weights: torch.Tensor | None = None) -> Callable:
     """Per-member loss (members,) of standardised predictions and targets
     (members, n, n_outputs): "l1" the mean |ln(pred / true)| (the standardised difference
-    times the output's standard deviation), "mse" the mean squared standardised difference."""
+    times the output's standard deviation), "mse" the mean squared standardised difference;
+    each output's term times its weight when ``weights`` (n_outputs,) are given."""
+    if name not in LOSSES:
+        raise InputError(f"loss = {name!r} is not known; allowed values: {', '.join(LOSSES)}")
     if name == "l1":
-        return lambda pred, target: ((pred - target) * y_std).abs().mean(dim=(1, 2))
-    if name == "mse":
+        scale = y_std if weights is None else y_std * weights
+        return lambda pred, target: ((pred - target) * scale).abs().mean(dim=(1, 2))
+    if weights is None:
         return lambda pred, target: ((pred - target) ** 2).mean(dim=(1, 2))
-    raise InputError(f"loss = {name!r} is not known; allowed values: {', '.join(LOSSES)}")
+    return lambda pred, target: ((pred - target) ** 2 * weights).mean(dim=(1, 2))
+
+
+def validation_column_weights(model: SurrogateModel, df, config: TrainConfig
+                              ) -> tuple[tuple[float, ...], dict]:
+    """Weights per output for ``config.column_weights``: ``model``'s median relative error
+    on the validation scenarios of ``df`` (the split of ``config``), divided by its mean.
+
+    The test scenarios are not looked at. ``model`` must have been made with the same split
+    (seed and fractions), or its validation scenarios would include rows it trained on.
+    Returns (weights, a record of where they came from for meta.json)."""
+    split = model.meta.get("split", {})
+    want = {"seed": config.seed, "val_fraction": config.val_fraction,
+            "test_fraction": config.test_fraction}
+    got = {k: split.get(k) for k in want}
+    if got != want:
+        raise InputError(f"column weights: the model was trained with the split {got}, this "
+                         f"training uses {want}; weights must come from a model of the same "
+                         "split (--train-seed)")
+    va = split_frame(df, config)["val"]
+    if len(va) < 1:
+        raise InputError("column weights: the training set has no validation scenario")
+    shape_idx, cont, y = arrays(df)
+    pred = model.predict_arrays(shape_idx[va], cont[va]).value_m_s
+    med = np.median(relative_error(y[va], pred), axis=0)
+    if not np.all(np.isfinite(med) & (med > 0)):
+        raise InputError("column weights: the model's validation errors are not all finite "
+                         "and > 0 (a model of another training set?)")
+    weights = tuple(float(v) for v in med / med.mean())
+    source = {"statistic": "median relative error per output on the validation scenarios, "
+                           "divided by its mean",
+              "model_dataset_hash": model.meta.get("dataset", {}).get("hash"),
+              "model_created_utc": model.meta.get("created_utc"),
+              "n_validation": int(len(va)),
+              "validation_median_min_max": [float(med.min()), float(med.max())]}
+    return weights, source
 
 
 def _fit(x_train, y_train, x_val, y_val, config, bounds, progress):
@@ -126,7 +172,13 @@ def _fit(x_train, y_train, x_val, y_val, config, bounds, progress):
     n = len(xt)
     bs = min(config.batch_size, n)
     steps = math.ceil(n / bs)
-    loss_of = _loss_function(config.loss, torch.as_tensor(y_std, dtype=torch.float32))
+    if config.column_weights is not None and len(config.column_weights) != y_train.shape[1]:
+        raise InputError(f"column_weights has {len(config.column_weights)} entries; the "
+                         f"training set has {y_train.shape[1]} outputs")
+    loss_of = _loss_function(
+        config.loss, torch.as_tensor(y_std, dtype=torch.float32),
+        None if config.column_weights is None
+        else torch.as_tensor(config.column_weights, dtype=torch.float32))
     opt = torch.optim.Adam(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(
         opt, T_max=config.max_epochs * steps, eta_min=config.lr * config.lr_final_factor)
@@ -211,7 +263,7 @@ def train(df, config: TrainConfig | None = None, *, progress=None
         "split": {"seed": config.seed, "val_fraction": config.val_fraction,
                   "test_fraction": config.test_fraction, "method": "splitmix64(index, seed)",
                   "n_train": int(len(tr)), "n_val": int(len(va)), "n_test": int(len(te))},
-        "train_config": asdict(config) | {"hidden": list(config.hidden)},
+        "train_config": config.to_json(),
         "history": {k: v for k, v in history.items() if k not in ("train_loss", "val_loss")},
         "versions": versions(),
         "created_utc": datetime.now(UTC).isoformat(timespec="seconds"),
@@ -309,11 +361,23 @@ def epoch_bar(max_epochs: int) -> Callable[[int, float], None]:
 
 
 def train_dir(data: str | Path, out: str | Path, config: TrainConfig | None = None, *,
-              progress=None, weights_format: str = "auto") -> Path:
-    """``surrogate train``: load the set in ``data``, train, write the checkpoint to ``out``."""
+              progress=None, weights_format: str = "auto",
+              column_weights_from: str | Path | None = None) -> Path:
+    """``surrogate train``: load the set in ``data``, train, write the checkpoint to ``out``.
+
+    ``column_weights_from``: a model directory (or registered soil id) whose validation
+    errors give the loss's weights per output (:func:`validation_column_weights`)."""
     config = config or TrainConfig()
     df = load_dataset(data)
+    source = None
+    if column_weights_from is not None:
+        weights, source = validation_column_weights(load_model(column_weights_from), df,
+                                                    config)
+        source["model"] = str(column_weights_from)
+        config = replace(config, column_weights=weights)
     model, meta = train(df, config, progress=progress)
     meta = copy.deepcopy(meta)
     meta["dataset"]["path"] = str(Path(data))
+    if source is not None:
+        meta["column_weights_source"] = source
     return save_checkpoint(model.ensemble, out, meta, weights_format=weights_format)

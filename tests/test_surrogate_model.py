@@ -299,6 +299,84 @@ def test_l1_loss_is_the_mean_absolute_ln_error_and_fits_the_median(toy_set):
     assert abs(bias["l1"]) < 0.25 * bias["mse"], bias
 
 
+def test_column_weights_multiply_each_outputs_error_and_move_the_fit_where_they_point():
+    from dataclasses import replace
+
+    from surrogate.train import _loss_function, fit
+
+    # the value, computed independently, for both losses
+    rng = np.random.default_rng(1)
+    pred, target = rng.normal(size=(2, 2, 7, 3))
+    std, w = np.array([0.5, 2.0, 3.0]), np.array([0.2, 1.0, 1.8])
+    for name, want in (("l1", (np.abs((pred - target) * std) * w).mean(axis=(1, 2))),
+                       ("mse", ((pred - target) ** 2 * w).mean(axis=(1, 2)))):
+        got = _loss_function(name, torch.tensor(std, dtype=torch.float32),
+                             torch.tensor(w, dtype=torch.float32))(
+            torch.tensor(pred, dtype=torch.float32), torch.tensor(target, dtype=torch.float32))
+        assert np.allclose(got.numpy(), want, rtol=1e-6), name
+    assert TrainConfig(column_weights=(1, 3)).column_weights == (0.5, 1.5)  # mean 1
+    for bad, msg in (((1.0, 0.0), r"column_weights\[1\] = 0.0 is not allowed.*> 0"),
+                     ((float("nan"),), r"column_weights\[0\] = nan"), ((), "empty")):
+        with pytest.raises(InputError, match=msg):
+            TrainConfig(column_weights=bad)
+    assert "column_weights" not in TrainConfig().to_json()  # older records compare equal
+
+    # the point of it: one hidden unit can follow one of two unrelated targets (ln height,
+    # ln tyre factor, each on half of the outputs); the weighted half gets it
+    n = 500
+    lo, hi = (np.log([domain.BOUNDS[k][j] for k in domain.CONTINUOUS]) for j in (0, 1))
+    u = rng.random((n, len(lo)))
+    x = domain.features(rng.integers(0, len(domain.SHAPES), n), np.exp(lo + u * (hi - lo)))
+    half = domain.N_OUTPUTS // 2
+    y = np.repeat(2 * u[:, [0, 3]], [half, domain.N_OUTPUTS - half], axis=1)
+    tr, va, te = np.arange(300), np.arange(300, 400), np.arange(400, n)
+    base = TrainConfig(hidden=(1,), n_members=2, max_epochs=40, patience=40, batch_size=32)
+    err = {}
+    for wa in (1.0, 10.0, 0.1):
+        cfg = replace(base, column_weights=(wa,) * half + (1.0,) * (domain.N_OUTPUTS - half))
+        ens, _ = fit(x[tr], y[tr], x[va], y[va], cfg)
+        with torch.no_grad():
+            p = ens.log_outputs(torch.as_tensor(x[te], dtype=torch.float32)).mean(0).numpy()
+        e = np.abs(p - y[te])
+        err[wa] = (float(np.median(e[:, :half])), float(np.median(e[:, half:])))
+    assert err[10.0][0] < 0.6 * err[10.0][1] and err[0.1][1] < 0.6 * err[0.1][0], err
+    assert err[10.0][0] < err[1.0][0] and err[0.1][1] < err[1.0][1], err
+    with pytest.raises(InputError, match="column_weights has 3 entries; the training set has "
+                                         "184 outputs"):
+        fit(x[tr], y[tr], x[va], y[va], replace(base, column_weights=(1, 2, 3)))
+
+
+def test_validation_column_weights_come_from_the_validation_rows_only(toy_set, trained,
+                                                                      tmp_path):
+    from dataclasses import replace
+
+    from surrogate.metrics import error_summary
+    from surrogate.train import validation_column_weights
+
+    df, model, _ = trained
+    w, source = validation_column_weights(model, df, SMALL)
+    va = split_frame(df, SMALL)["val"]
+    s, c, y = arrays(df)
+    med = np.array(list(error_summary(y[va], model.predict_arrays(s[va], c[va]).value_m_s)
+                        ["median"].values()))
+    assert np.allclose(w, med / med.mean(), rtol=1e-12) and np.isclose(np.mean(w), 1.0)
+    assert source["n_validation"] == len(va) and source["model_dataset_hash"]
+    # the test and training rows do not enter
+    poisoned = df.copy()
+    rows = df.index[np.r_[split_frame(df, SMALL)["test"], split_frame(df, SMALL)["train"]]]
+    poisoned.loc[rows, list(domain.OUTPUT_COLUMNS)] *= 5.0
+    assert validation_column_weights(model, poisoned, SMALL)[0] == w
+    with pytest.raises(InputError, match="same split"):
+        validation_column_weights(model, df, replace(SMALL, seed=1))
+    # through train_dir: the weights and where they came from are in meta.json
+    src = save_checkpoint(model.ensemble, tmp_path / "src", model.meta)
+    cfg = replace(TINY, hidden=(64, 64), n_members=3)  # any architecture; SMALL's split
+    out = train_dir(toy_set, tmp_path / "weighted", cfg, column_weights_from=src)
+    meta = json.loads((out / META_FILE).read_text())
+    assert np.allclose(meta["train_config"]["column_weights"], w)
+    assert meta["column_weights_source"]["model"] == str(src)
+
+
 # ------------------------------------------------------------------------ checkpoints
 
 @pytest.mark.parametrize("fmt", ["torch", "safetensors"])

@@ -237,6 +237,14 @@ def test_cli_dataset_train_evaluate(tmp_path, capsys):
             assert 0 < len(rows) <= (3 if name == "shape" else 8)
             assert min(r["n_scenarios"] for r in rows) >= 1
             assert sum(r["n_scenarios"] for r in rows) == doc["n_test"]
+    w = tmp_path / "w"  # the loss weighted by the first model's validation errors
+    assert main(["train", "--data", str(d), "--out", str(w), "--hidden", "16,16",
+                 "--members", "2", "--epochs", "3", "--quiet", "--column-weights-from",
+                 str(m)]) == 0
+    weights = json.loads((w / "meta.json").read_text())["train_config"]["column_weights"]
+    assert len(weights) == 184 and np.isclose(np.mean(weights), 1.0) and np.std(weights) > 0
+    assert main(["train", "--data", str(d), "--out", str(w), "--column-weights-from",
+                 str(tmp_path / "no-model")]) == 2
     assert main(["train", "--data", str(tmp_path / "nothing"), "--out", str(m)]) == 2
     with pytest.raises(SystemExit) as exc:  # argparse's own errors: status 2
         main(["train", "--data", str(d), "--out", str(m), "--hidden", "0"])
