@@ -56,7 +56,8 @@ def reference_loads(s, gf):
     veh = get_vehicle(s.vehicle)
     t_front, duration = _record_timing(veh.wheelbase_m, s.speed_m_s, gf)
     return simulate(veh, s.hump, s.speed_m_s, tyre_factor=s.tyre_factor, contact=s.contact,
-                    duration_s=duration, dt_s=gf.dt_s, front_at_hump_s=t_front, rtol=1e-11)
+                    duration_s=duration, dt_s=gf.dt_s, front_at_hump_s=t_front, rtol=1e-11,
+                    integrator="dop853")
 
 
 def outputs(s, gf, loads) -> np.ndarray:
@@ -125,9 +126,9 @@ def main() -> None:
     for i, s in enumerate(scenarios):
         static = max(get_vehicle(s.vehicle).static_axle_loads_n)
         ref = reference_loads(s, gf)
-        dop, t_dop = timed(scenario_loads, s, gf)
+        dop, t_dop = timed(scenario_loads, s, gf, integrator="dop853")
         foh, t_foh = timed(scenario_loads, s, gf, integrator="foh")
-        _, t_run_dop = timed(run, s)
+        _, t_run_dop = timed(run, s, integrator="dop853")
         _, t_run_foh = timed(run, s, integrator="foh")
         y_ref, y_dop, y_foh = (outputs(s, gf, x) for x in (ref, dop, foh))
         rows.append({

@@ -11,6 +11,7 @@ from pathlib import Path
 
 from highfi.cli_loads import add_scenario_arguments, hump_from_args
 from highfi.errors import check_range
+from highfi.vehicle import DEFAULT_INTEGRATOR, INTEGRATORS
 
 
 def scenario_from_args(args: argparse.Namespace):
@@ -77,9 +78,10 @@ def add_parser(sub) -> None:
     p.add_argument("--spreading", default="cubic", choices=("cubic", "linear"),
                    help="how an axle load is spread on the path nodes: cubic (Keys' kernel, "
                         "from 0.3.0) or linear (the shape functions, 0.2.0 and earlier)")
-    p.add_argument("--integrator", default="dop853", choices=("dop853", "foh"),
-                   help="the vehicle's time integrator: dop853 (adaptive Runge-Kutta, default) "
-                        "or foh (exact for the piecewise-linear model, faster)")
+    p.add_argument("--integrator", default=DEFAULT_INTEGRATOR, choices=INTEGRATORS,
+                   help="the vehicle's time integrator: foh (exact for the piecewise-linear "
+                        "model, default from 0.4.0) or dop853 (adaptive Runge-Kutta, the "
+                        "default up to 0.3.0)")
     p.add_argument("--json", action="store_true", help="print the result document (JSON)")
     p.add_argument("--csv", default=None, help="write the indicators table (mm/s) to CSV")
     p.add_argument("--plot", default=None, help="PNG of PPV and KB_F,max versus distance")

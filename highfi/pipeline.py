@@ -37,7 +37,7 @@ from highfi.green import (
 from highfi.indicators import highpass, kbf_max, ppv
 from highfi.road import Hump
 from highfi.scenario import COMPONENTS, Histories, Result, Scenario, check_distances
-from highfi.vehicle import get_vehicle, simulate, simulate_linear
+from highfi.vehicle import DEFAULT_INTEGRATOR, get_vehicle, simulate, simulate_linear
 
 __all__ = ["Hump", "Scenario", "Result", "run", "data_dir", "green_path", "get_green",
            "scenario_loads", "indicators_from_velocity", "postprocess", "decimated"]
@@ -83,7 +83,7 @@ def get_green(soil: str | Path | GreenFunction) -> GreenFunction:
 
 
 def scenario_loads(scenario: Scenario, gf: GreenFunction, *, linear_vehicle: bool = False,
-                   integrator: str = "dop853"):
+                   integrator: str = DEFAULT_INTEGRATOR):
     """Axle loads of the scenario on the Green's function's time grid.
 
     The front axle starts at the path end x = -P (the rear axle further back), so every
@@ -91,7 +91,7 @@ def scenario_loads(scenario: Scenario, gf: GreenFunction, *, linear_vehicle: boo
     rear axle has crossed the hump, and at least ``MIN_DURATION_S``. ``linear_vehicle``:
     the linear vehicle model, whose tyres may pull (:func:`highfi.vehicle.simulate_linear`:
     the same loads unless a wheel lifts off). ``integrator``: that of
-    :func:`highfi.vehicle.simulate` ("dop853", the default, or "foh")."""
+    :func:`highfi.vehicle.simulate` ("foh", the default from 0.4.0, or "dop853")."""
     vehicle = get_vehicle(scenario.vehicle)
     t_front, duration = _record_timing(vehicle.wheelbase_m, scenario.speed_m_s, gf)
     kw = dict(tyre_factor=scenario.tyre_factor, contact=scenario.contact, duration_s=duration,
@@ -176,7 +176,7 @@ def run(scenario: Scenario, method: str = "green", *,
         histories_at_m=None,
         progress: Callable[[int, int], None] | None = None,
         linear_vehicle: bool = False, spreading: str | None = None,
-        integrator: str = "dop853") -> Result:
+        integrator: str = DEFAULT_INTEGRATOR) -> Result:
     """Full-solver result of one scenario.
 
     ``method``: "green" (superposition of the stored Green's function) or "direct" (FE
@@ -188,8 +188,9 @@ def run(scenario: Scenario, method: str = "green", *,
     ``spreading``: how an axle load between two path nodes is spread on them (None: the
     default, "cubic" from 0.3.0; "linear" is what 0.2.0 and earlier did,
     :func:`highfi.ground.spreading_weights`). ``integrator``: the vehicle's time integrator,
-    "dop853" (the default, what the shipped training sets use) or "foh" (exact for the
-    piecewise-linear model, faster; :func:`highfi.vehicle.simulate`).
+    "foh" (the default from 0.4.0: exact for the piecewise-linear model, what the shipped
+    ducarne2017 set is made with) or "dop853" (adaptive Runge-Kutta, the default up to
+    0.3.0; :func:`highfi.vehicle.simulate`).
     """
     check_choice("method", method, METHODS)
     if not isinstance(scenario, Scenario):

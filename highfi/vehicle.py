@@ -48,6 +48,10 @@ TYRE_FACTOR_RANGE = (0.1, 20.0)
 # the exact solution of the piecewise-linear model for an input linear over each sub-step
 # (first-order hold), mode by mode between contact switches (:func:`_integrate_foh`).
 INTEGRATORS = ("dop853", "foh")
+# The default from code version 0.4.0 (0.3.0 and earlier: "dop853"): 25 times closer to a
+# tight DOP853 run than DOP853 at the production rtol, and 3.7 times faster
+# (benchmarks/vehicle_integrator.py); it is what the shipped ducarne2017 set is made with.
+DEFAULT_INTEGRATOR = "foh"
 FOH_SUBSTEPS_PER_CELL = 8  # foh: the axles move at most 1/8 of the profile's grid a sub-step
 _FOH_CHUNK = 4096  # foh: sub-steps propagated at once between two checks of the contact
 
@@ -453,8 +457,8 @@ def simulate(
     dt_s: float = 0.005,
     front_at_hump_s: float = 1.0,
     q0: np.ndarray | None = None,
-    rtol: float = 1e-5,
-    integrator: str = "dop853",
+    rtol: float | None = None,
+    integrator: str = DEFAULT_INTEGRATOR,
 ) -> AxleLoads:
     """Drive ``vehicle`` over ``hump`` at constant ``speed_m_s`` and return its axle loads.
 
@@ -463,13 +467,19 @@ def simulate(
     is sampled every ``dt_s`` over ``duration_s``. The tyre stiffness is multiplied by
     ``tyre_factor``; ``contact`` is "radial" (enveloping) or "point".
 
-    ``integrator``: "dop853" (scipy's adaptive Runge-Kutta to ``rtol``, the production
-    default) or "foh" (the exact solution of the piecewise-linear model for the profile
-    sampled every sub-step, :func:`_integrate_foh`; ``rtol`` unused). Against DOP853 at
-    rtol 1e-11, foh's contact forces are within 2e-4 of the static load and the default's
-    within 4e-3, and foh is about 3.7 times faster (benchmarks/vehicle_integrator.py).
+    ``integrator``: "foh" (the default from code version 0.4.0: the exact solution of the
+    piecewise-linear model for the profile sampled every sub-step, :func:`_integrate_foh`;
+    it takes no ``rtol``) or "dop853" (scipy's adaptive Runge-Kutta to ``rtol``, 1e-5 if
+    None, the default up to 0.3.0). Against DOP853 at rtol 1e-11, foh's contact forces are
+    within 2e-4 of the static load and DOP853's at rtol 1e-5 within 4e-3, and foh is about
+    3.7 times faster (benchmarks/vehicle_integrator.py).
     """
     integrator = check_choice("integrator", integrator, INTEGRATORS)
+    if rtol is not None and integrator != "dop853":
+        raise InputError(f"rtol = {rtol:g} is a tolerance of the dop853 integrator; "
+                         f"integrator = {integrator!r} is exact for its sub-steps and takes "
+                         "none (pass integrator='dop853' for a tolerance-controlled run)")
+    rtol = 1e-5 if rtol is None else float(rtol)
     v, profiles, speed, x0_front, t, dt = _crossing(vehicle, hump, speed_m_s, tyre_factor,
                                                     contact, duration_s, dt_s, front_at_hump_s)
     statics = v.static_axle_loads_n

@@ -284,11 +284,13 @@ def surrogate_estimate(model, scenario: Scenario,
 
 def stale_model_notes(meta: dict) -> list[str]:
     """Why a surrogate's numbers may differ from the full solver of this code: its training
-    set was made by another code version ([] if it was made by this one or says nothing)."""
+    set was made by another code version whose numbers differ ([] if it was made by this
+    one, by one with the same numbers (surrogate.dataset.SAME_RESULTS) or says nothing)."""
     import highfi
+    from surrogate.dataset import results_unchanged_since
 
     made_by = ((meta.get("dataset") or {}).get("code_version"))
-    if not made_by or made_by == highfi.__version__:
+    if not made_by or results_unchanged_since(made_by):
         return []
     return [f"This surrogate was trained on full-solver results of code version {made_by}; "
             f"the full solver is now {highfi.__version__}, whose results can differ (see "

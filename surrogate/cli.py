@@ -15,7 +15,7 @@ from pathlib import Path
 from highfi.cli import Parser, run_command
 from highfi.errors import check_range
 
-RUNNERS = ("highfi", "highfi-foh", "toy")
+RUNNERS = ("highfi", "highfi-foh", "highfi-dop853", "toy")
 
 
 def _hidden(text: str) -> tuple[int, ...]:
@@ -34,11 +34,11 @@ def _runner(name: str):
         from surrogate.toy import ToyRunner
 
         return ToyRunner()
-    if name == "highfi-foh":
+    if name in ("highfi-foh", "highfi-dop853"):
         from surrogate.dataset import HighfiRunner
 
-        return HighfiRunner(integrator="foh")
-    return None  # highfi.pipeline.run
+        return HighfiRunner(integrator=name.removeprefix("highfi-"))
+    return None  # the full solver with the default integrator (foh from 0.4.0)
 
 
 def _add_generation(p) -> None:
@@ -53,9 +53,10 @@ def _add_generation(p) -> None:
                    help="dask scheduler address, e.g. tcp://10.0.0.5:8786 (default: a local"
                         " cluster of --jobs workers)")
     p.add_argument("--runner", choices=RUNNERS, default="highfi",
-                   help="highfi: the full solver (default); highfi-foh: the full solver with "
-                        "the exact vehicle integrator (x2 on 2 workers; a set of its own);"
-                        " toy: the synthetic test model")
+                   help="highfi: the full solver with its default vehicle integrator (foh "
+                        "from 0.4.0, the default); highfi-foh: the same, named; "
+                        "highfi-dop853: the full solver with DOP853, the default up to 0.3.0 "
+                        "(3.7 times slower; a set of its own); toy: the synthetic test model")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 

@@ -78,6 +78,7 @@ import highfi
 from highfi.errors import InputError, check_choice, check_range
 from highfi.road import Hump
 from highfi.scenario import Result, Scenario
+from highfi.vehicle import DEFAULT_INTEGRATOR
 from surrogate import domain
 from surrogate.paths import green_dir
 
@@ -156,14 +157,16 @@ class HighfiRunner:
 
     ``green``: the Green's-function file to use (None: ``data/green/<scenario.soil>/green.npz``,
     which the pipeline resolves and caches once per worker process). On a cluster the
-    workers must see that file at the same path. ``integrator``: the vehicle's, "dop853"
-    (the default) or "foh" (:func:`highfi.vehicle.simulate`); a set records it in its
-    runner name, so sets of the two never mix.
+    workers must see that file at the same path. ``integrator``: the vehicle's, "foh"
+    (the default from code version 0.4.0) or "dop853" (:func:`highfi.vehicle.simulate`); a
+    set records it in its runner name, so sets of the two never mix. The names do not
+    depend on the default: "highfi.pipeline.run" is DOP853 (the name sets of 0.3.0 and
+    earlier carry), "highfi.pipeline.run[integrator=foh]" the exact integrator.
     """
 
     green: str | None = None
     method: str = "green"
-    integrator: str = "dop853"
+    integrator: str = DEFAULT_INTEGRATOR
 
     @property
     def name(self) -> str:
@@ -380,7 +383,8 @@ def _manifest(*, soil_id, vehicle, green_hash, n, seed, method, bounds, shard_si
     }
 
 
-_VOLATILE = ("created_utc", "complete", "n_failed_last_run", "packs", "reused")
+_VOLATILE = ("created_utc", "complete", "n_failed_last_run", "packs", "reused",
+             "earlier_code_versions")
 _FORMAT_KEYS = ("format_version", "output_dtype")  # a readable older version is upgraded
 
 
@@ -499,6 +503,15 @@ def generate(
         except (OSError, json.JSONDecodeError) as exc:
             raise InputError(f"dataset {str(out)!r}: {MANIFEST} does not parse ({exc}); "
                              "use another directory") from None
+        made_by = old.get("code_version")
+        earlier = list(old.get("earlier_code_versions", []))
+        if made_by != manifest["code_version"] and results_unchanged_since(made_by):
+            # the same numbers (SAME_RESULTS): resumed, once a few stored rows are run
+            # again bit for bit; the manifest keeps the versions that made rows
+            earlier = sorted({*earlier, str(made_by)})
+            old = old | {"code_version": manifest["code_version"]}
+        else:
+            made_by = None
         diff = _same_dataset(old, manifest)
         if diff and _is_extension(old, manifest, shape_idx, cont):
             diff = []  # a larger n of the same Sobol design: its shards are kept
@@ -506,6 +519,12 @@ def generate(
             raise InputError(f"dataset {str(out)!r} holds a different dataset (differs in: "
                              f"{', '.join(diff)}); resume only with the same parameters, or "
                              "use another directory")
+        if made_by is not None:
+            _check_stored_rows(load_dataset(out), runner, manifest,
+                               f"dataset {str(out)!r} (made by code version {made_by}, "
+                               f"{SAME_RESULTS[made_by]})")
+        if earlier:
+            manifest["earlier_code_versions"] = earlier
         manifest["created_utc"] = old.get("created_utc")
         manifest["packs"] = _kept_packs(out, old.get("packs", []), manifest["shards"])
         if reused_doc is None and old.get("reused"):
@@ -690,6 +709,14 @@ def _with_reused(a: int, b: int, ix: np.ndarray, run_out: np.ndarray, run_err: l
 
 # ------------------------------------------------------------------------- reuse
 
+#: Code versions whose sets this version reproduces bit for bit, each with the runner it
+#: names (only defaults changed since), and what changed.
+SAME_RESULTS = {
+    "0.3.0": "0.3.0 -> 0.4.0: only the default vehicle integrator changed (to foh); each "
+             "runner a set names (highfi.pipeline.run: DOP853, highfi.pipeline.run"
+             "[integrator=foh]) gives the numbers it gave",
+}
+
 #: Code versions whose sets no later version can reuse, and why (every scenario changed).
 NOT_REUSABLE = {
     v: f"{v} -> 0.3.0: the axle loads are spread on the path nodes with Keys' cubic kernel "
@@ -706,15 +733,21 @@ def changed_since(code_version: str, runner=None, soil_id: str = "ducarne2017",
     changed; None if no rule is known or every scenario changed (then the set cannot seed
     one of this version; :data:`NOT_REUSABLE` says why for the known versions).
 
-    - the same version: nothing changed;
+    - the same version, and the versions of :data:`SAME_RESULTS` (0.3.0): nothing changed;
     - 0.1.0 and 0.2.0 (full solver): every scenario changed in 0.3.0 (the cubic spreading
       of the loads on the path nodes). The 0.1.0 -> 0.2.0 rule was: the scenarios whose
       record ends with an axle load on the load path (docs/ground.md section 10).
     """
-    if code_version == highfi.__version__:
+    if results_unchanged_since(code_version):
         return (lambda shape_idx, cont: np.zeros(len(shape_idx), dtype=bool)), \
-            "the same code version: nothing changed"
+            SAME_RESULTS.get(code_version, "the same code version: nothing changed")
     return None
+
+
+def results_unchanged_since(code_version: str | None) -> bool:
+    """True if this code gives the numbers ``code_version`` gave, for every runner a set
+    names (the same version, or one of :data:`SAME_RESULTS`)."""
+    return code_version == highfi.__version__ or code_version in SAME_RESULTS
 
 
 N_REUSE_CHECKS = 4  # copied rows run again before a reuse starts, must equal bit for bit
@@ -759,23 +792,34 @@ def _reusable_rows(src: Path, out: Path, manifest: dict, shape_idx, cont, runner
     mask = np.asarray(changed(s_old, c_old), dtype=bool)
     keep = np.flatnonzero(~mask)
     rows = {int(idx[j]): y_old[j] for j in keep}
-    picks = keep[np.linspace(0, len(keep) - 1, min(N_REUSE_CHECKS, len(keep))).astype(int)] \
-        if len(keep) else keep
+    picks = _check_stored_rows(df.iloc[keep], runner, manifest,
+                               f"reuse = {str(src)!r}: the rule ({rule_text}) misses a change")
+    doc = {"from": str(src), "from_code_version": old.get("code_version"),
+           "from_dataset_hash": dataset_hash(df), "rule": rule_text,
+           "n_copied": len(rows), "n_run_again": int(mask.sum()),
+           "checked_bit_for_bit": picks}
+    return rows, doc
+
+
+def _check_stored_rows(df, runner, manifest: dict, what: str) -> list[int]:
+    """Run ``N_REUSE_CHECKS`` rows of ``df`` spread over it again: each must equal the
+    stored one bit for bit (float32), or the claim in ``what`` that this code gives the
+    stored numbers is wrong. Returns the scenario indices checked."""
+    if not len(df):
+        return []
+    s_old, c_old, y_old = arrays(df)
+    idx = df["scenario_index"].to_numpy()
+    picks = np.linspace(0, len(df) - 1, min(N_REUSE_CHECKS, len(df))).astype(int)
     for j in picks:
         sc = scenarios_from_arrays(s_old[j:j + 1], c_old[j:j + 1], soil=manifest["soil"],
                                    vehicle=manifest["vehicle"])[0]
         now = result_row(runner(sc), int(idx[j])).astype(OUTPUT_DTYPE)
         if not np.array_equal(now, y_old[j].astype(OUTPUT_DTYPE)):
             worst = float(np.max(np.abs(now / y_old[j] - 1)))
-            raise InputError(f"reuse = {str(src)!r}: scenario {int(idx[j])} was to be copied, "
-                             f"but this code's result differs from the stored one (by up to "
-                             f"{100 * worst:.3g} %): the rule ({rule_text}) misses a change;"
-                             " generate the set afresh")
-    doc = {"from": str(src), "from_code_version": old.get("code_version"),
-           "from_dataset_hash": dataset_hash(df), "rule": rule_text,
-           "n_copied": len(rows), "n_run_again": int(mask.sum()),
-           "checked_bit_for_bit": [int(idx[j]) for j in picks]}
-    return rows, doc
+            raise InputError(f"{what}: scenario {int(idx[j])} should come out as stored, "
+                             f"but this code's result differs (by up to {100 * worst:.3g} "
+                             "%): generate the set afresh in another directory")
+    return [int(idx[j]) for j in picks]
 
 
 @contextlib.contextmanager

@@ -231,17 +231,28 @@ def _model_is_stale(ctx: RetrainContext) -> bool:
 
 
 def _set_aside_older_dataset(ctx: RetrainContext) -> None:
-    """A training set in the work directory made by another code version cannot be resumed
-    or reused (a set never mixes versions): move it to ``dataset.v<version>`` (nothing is
-    deleted) and forget the dataset stage and those after it, so they run again."""
+    """A training set in the work directory that this code cannot resume, made by a code
+    version whose numbers differ from this one's or with another runner (the vehicle
+    integrator, the default of which changed in 0.4.0): move it to ``dataset.v<version>``
+    (nothing is deleted) and forget the dataset stage and those after it, so they run
+    again. A set of a version with the same numbers and the same runner is resumed."""
     import highfi
-    from surrogate.dataset import NOT_REUSABLE, read_manifest
+    from surrogate.dataset import (
+        NOT_REUSABLE,
+        HighfiRunner,
+        read_manifest,
+        results_unchanged_since,
+        runner_name,
+    )
 
     try:
-        made_by = read_manifest(ctx.dataset_dir).get("code_version")
+        old = read_manifest(ctx.dataset_dir)
     except InputError:  # no set yet, or not one: the dataset stage deals with it
         return
-    if made_by in (None, highfi.__version__):
+    made_by = old.get("code_version")
+    runner = runner_name(ctx.runner if ctx.runner is not None else HighfiRunner())
+    if made_by is None or made_by == highfi.__version__ or (
+            results_unchanged_since(made_by) and old.get("runner") == runner):
         return
     aside = ctx.work / f"dataset.v{made_by}"
     k = 1
@@ -249,7 +260,9 @@ def _set_aside_older_dataset(ctx: RetrainContext) -> None:
         k += 1
         aside = ctx.work / f"dataset.v{made_by}-{k}"
     ctx.dataset_dir.rename(aside)
-    why = NOT_REUSABLE.get(made_by, "its results may differ from this version's")
+    why = NOT_REUSABLE.get(made_by, "its results may differ from this version's") \
+        if not results_unchanged_since(made_by) else \
+        f"with the runner {old.get('runner')}, this run uses {runner}"
     ctx.echo(f"the training set in {ctx.dataset_dir} was made by code version {made_by} "
              f"({why}); moved to {aside.name}, and the stages dataset, "
              f"{', '.join(TRAINING_STAGES)} run again with {highfi.__version__}")

@@ -133,7 +133,9 @@ def test_a_model_of_an_older_full_solver_says_so(data):
 
     model = load_model(data / "models" / "ducarne2017")
     scenario = core.build_scenario(dict(core.DEFAULT_INPUTS))
-    assert model.meta["dataset"]["code_version"] == highfi.__version__
+    from surrogate.dataset import results_unchanged_since
+
+    assert results_unchanged_since(model.meta["dataset"]["code_version"])
     assert core.surrogate_estimate(model, scenario).notes == []
     old = SurrogateModel(model.ensemble, model.meta | {
         "dataset": model.meta["dataset"] | {"code_version": "0.0.9"}})

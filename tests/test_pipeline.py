@@ -193,13 +193,17 @@ def test_cli_run_json_and_bad_input(data_env, tmp_path):
                   spreading=spreading)
         np.testing.assert_allclose(docs[spreading], 1e3 * ref.ppv_m_s["max"], rtol=1e-4)
     assert np.abs(docs["cubic"] / docs["linear"] - 1).max() > 1e-3  # the flag does something
+    # the default integrator is foh from 0.4.0; --integrator dop853 is 0.3.0's default
+    scenario = Scenario(Hump("watts", 0.1, 3.6), 30 / 3.6)
+    green = str(data_env / "green" / "ducarne2017" / "green.npz")
+    foh = run(scenario, green=green, integrator="foh").ppv_m_s["max"]
+    np.testing.assert_array_equal(run(scenario, green=green).ppv_m_s["max"], foh)
     r = subprocess.run([sys.executable, "-m", "highfi.cli", "run", *flags, "--json",
-                        "--integrator", "foh"], capture_output=True, text=True, env=env,
+                        "--integrator", "dop853"], capture_output=True, text=True, env=env,
                        timeout=300)
     assert r.returncode == 0, r.stderr
-    foh = np.array(json.loads(r.stdout)["ppv_mm_s"]["max"])
-    ref = run(Scenario(Hump("watts", 0.1, 3.6), 30 / 3.6),
-              green=str(data_env / "green" / "ducarne2017" / "green.npz"), integrator="foh")
-    np.testing.assert_allclose(foh, 1e3 * ref.ppv_m_s["max"], rtol=1e-4)
+    dop = np.array(json.loads(r.stdout)["ppv_mm_s"]["max"])
+    ref = run(scenario, green=green, integrator="dop853")
+    np.testing.assert_allclose(dop, 1e3 * ref.ppv_m_s["max"], rtol=1e-4)
     # the two integrators solve the same model: within the DOP853 run's tolerance
-    assert 0 < np.abs(foh / docs["cubic"] - 1).max() < 2e-3
+    assert 0 < np.abs(dop / docs["cubic"] - 1).max() < 2e-3

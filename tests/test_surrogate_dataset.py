@@ -243,16 +243,17 @@ def test_default_runner_is_the_full_solver(tmp_path):
     out = generate(tmp_path, n=2, seed=9, progress=False, shard_size=1)
     df = load_dataset(out)
     m = json.loads((out / MANIFEST).read_text())
-    assert m["runner"] == "highfi.pipeline.run" and len(m["green_hash"]) == 64
+    assert m["runner"] == "highfi.pipeline.run[integrator=foh]" and len(m["green_hash"]) == 64
     for i, s in enumerate(design(2, seed=9)):
         r = run(s)
         assert r.source == "highfi-green"
         assert df.loc[i, "ppv_max_08m"] == np.float32(r.ppv_m_s["max"][6])
 
 
-def test_the_foh_runner_makes_a_set_of_its_own(tmp_path):
-    """``--runner highfi-foh``: the full solver with the exact vehicle integrator, named in
-    the manifest, so a set of the default runner is not resumed or grown with it."""
+def test_the_dop853_runner_makes_a_set_of_its_own(tmp_path):
+    """``--runner highfi-dop853``: the full solver with DOP853 (the default up to 0.3.0),
+    named in the manifest as 0.3.0's sets are, so a set of the default runner (foh) is not
+    resumed or grown with it; ``--runner highfi-foh`` is the default, named."""
     from surrogate.paths import green_dir
 
     if not (green_dir("ducarne2017") / "green.npz").is_file():
@@ -260,16 +261,23 @@ def test_the_foh_runner_makes_a_set_of_its_own(tmp_path):
     from highfi.pipeline import run
     from surrogate.cli import main
 
-    out = tmp_path / "foh"
-    assert main(["dataset", "--runner", "highfi-foh", "--n", "2", "--seed", "9", "--jobs", "1",
-                 "--out", str(out), "--quiet"]) == 0
+    out = tmp_path / "dop853"
+    assert main(["dataset", "--runner", "highfi-dop853", "--n", "2", "--seed", "9", "--jobs",
+                 "1", "--out", str(out), "--quiet"]) == 0
     m = json.loads((out / MANIFEST).read_text())
-    assert m["runner"] == "highfi.pipeline.run[integrator=foh]"
+    assert m["runner"] == "highfi.pipeline.run"
     df = load_dataset(out)
     for i, s in enumerate(design(2, seed=9)):
-        assert df.loc[i, "ppv_max_08m"] == np.float32(run(s, integrator="foh").ppv_m_s["max"][6])
+        want = run(s, integrator="dop853").ppv_m_s["max"][6]
+        assert df.loc[i, "ppv_max_08m"] == np.float32(want)
+        assert want != run(s).ppv_m_s["max"][6]  # the default is another integrator
     with pytest.raises(InputError, match="runner"):
         generate(out, n=2, seed=9, progress=False)  # the default runner: another set
+    foh = tmp_path / "foh"
+    assert main(["dataset", "--runner", "highfi-foh", "--n", "1", "--seed", "9", "--jobs", "1",
+                 "--out", str(foh), "--quiet"]) == 0
+    generate(foh, n=1, seed=9, progress=False, jobs=1)  # the default runner resumes it
+    assert read_manifest(foh)["runner"] == "highfi.pipeline.run[integrator=foh]"
 
 
 # ------------------------------------------------------------------------------- packs
@@ -570,9 +578,8 @@ def test_dask_cluster_equals_local(tmp_path):
 SLOW_M_S = 6.0  # the "code change" of the reuse tests touches the crossings below this
 
 
-class ChangedToyRunner(ToyRunner):
-    """The toy solver after a code change that doubles the indicators of the crossings
-    slower than SLOW_M_S and leaves the others bit for bit; counts its runs."""
+class CountingToyRunner(ToyRunner):
+    """The toy solver, unchanged; counts its runs."""
 
     def __init__(self) -> None:
         super().__init__()
@@ -580,8 +587,22 @@ class ChangedToyRunner(ToyRunner):
 
     def __call__(self, scenario):
         self.calls.append(scenario)
+        return super().__call__(scenario)
+
+
+class ChangedToyRunner(ToyRunner):
+    """The toy solver after a code change that doubles the indicators of the crossings
+    slower than SLOW_M_S and leaves the others bit for bit; counts its runs."""
+
+    def __init__(self, everywhere: bool = False) -> None:
+        super().__init__()
+        self.calls = []
+        self.everywhere = everywhere  # all crossings changed
+
+    def __call__(self, scenario):
+        self.calls.append(scenario)
         r = super().__call__(scenario)
-        if scenario.speed_m_s >= SLOW_M_S:
+        if scenario.speed_m_s >= SLOW_M_S and not self.everywhere:
             return r
         return type(r)(r.scenario, r.distances_m, {k: 2 * v for k, v in r.ppv_m_s.items()},
                        {k: 2 * v for k, v in r.kbf_max_m_s.items()}, r.source)
@@ -627,7 +648,8 @@ def test_reuse_runs_the_changed_scenarios_only_and_equals_a_fresh_set(tmp_path, 
 
 def test_reuse_stops_when_its_rule_misses_a_change(tmp_path, monkeypatch):
     old = _old_set(tmp_path / "old", monkeypatch)
-    with pytest.raises(InputError, match="scenario .* differs from the stored one.*misses"):
+    with pytest.raises(InputError, match="rule .* misses a change: scenario .* should come "
+                                         "out as stored, but.*differs"):
         generate(tmp_path / "new", n=120, seed=5, runner=ChangedToyRunner(), progress=False,
                  shard_size=20, reuse=old,
                  changed=lambda s, c: np.zeros(len(s), dtype=bool))  # "nothing changed"
@@ -647,3 +669,40 @@ def test_reuse_refuses_what_it_cannot_copy(tmp_path, monkeypatch):
     v020 = _old_set(tmp_path / "v020", monkeypatch, version="0.2.0")
     with pytest.raises(InputError, match="code version '0.2.0'.*cubic kernel.*afresh"):
         generate(tmp_path / "c", n=120, seed=5, reuse=v020, **kw)
+
+
+def test_a_set_of_a_version_with_the_same_numbers_is_copied_in_full(tmp_path, monkeypatch):
+    """0.3.0 -> 0.4.0 changed the default integrator only: a 0.3.0 set is brought over
+    whole (its rows checked bit for bit on a few), and the app does not call its model
+    stale."""
+    from planner.core import stale_model_notes
+    from surrogate.dataset import N_REUSE_CHECKS, SAME_RESULTS
+
+    assert "0.3.0" in SAME_RESULTS and highfi.__version__ not in SAME_RESULTS
+    old = _old_set(tmp_path / "old", monkeypatch, version="0.3.0")
+    runner = CountingToyRunner()
+    new = generate(tmp_path / "new", n=120, seed=5, runner=runner, progress=False,
+                   shard_size=20, reuse=old)
+    reused = read_manifest(new)["reused"]
+    assert reused["n_copied"] == 120 and reused["n_run_again"] == 0
+    assert "default vehicle integrator" in reused["rule"]
+    assert len(runner.calls) == N_REUSE_CHECKS
+    assert dataset_hash(load_dataset(new)) == dataset_hash(load_dataset(old))
+    # ... and resumed or grown in place; its manifest keeps the version that made rows
+    runner = CountingToyRunner()
+    generate(old, n=140, seed=5, runner=runner, progress=False, shard_size=20)
+    m = read_manifest(old)
+    assert m["code_version"] == highfi.__version__ and m["earlier_code_versions"] == ["0.3.0"]
+    assert len(runner.calls) == N_REUSE_CHECKS + 20 and len(load_dataset(old)) == 140
+    generate(old, n=140, seed=5, runner=runner, progress=False, shard_size=20)
+    assert len(runner.calls) == N_REUSE_CHECKS + 20  # now of this version: no check
+    assert read_manifest(old)["earlier_code_versions"] == ["0.3.0"]
+    # unless the claim is wrong: the stored rows are run again first
+    wrong = _old_set(tmp_path / "wrong", monkeypatch, version="0.3.0")
+    with pytest.raises(InputError, match="made by code version 0.3.0.*should come out as "
+                                         "stored"):
+        generate(wrong, n=140, seed=5, runner=ChangedToyRunner(everywhere=True),
+                 progress=False, shard_size=20)
+    assert read_manifest(wrong)["code_version"] == "0.3.0"  # left as it was
+    assert stale_model_notes({"dataset": {"code_version": "0.3.0"}}) == []
+    assert "code version 0.2.0" in stale_model_notes({"dataset": {"code_version": "0.2.0"}})[0]

@@ -72,7 +72,7 @@ def test_free_vibration_frequency_in_time_domain():
     w2, modes = eigh(K, M)
     mode = modes[:, 0] / np.max(np.abs(modes[:, 0])) * 0.005
     loads = simulate(v, FLAT_TOP, 10 * KMH, front_at_hump_s=100.0, duration_s=4.0,
-                     q0=np.concatenate([mode, np.zeros(4)]), rtol=1e-10)
+                     q0=np.concatenate([mode, np.zeros(4)]), rtol=1e-10, integrator="dop853")
     t = loads.t_s
     expected = mode[:, None] * np.cos(np.sqrt(w2[0]) * t)[None, :]
     np.testing.assert_allclose(loads.q, expected, atol=1e-7)
@@ -82,7 +82,7 @@ def test_energy_conserved_without_damping():
     v = VOLVO_FL6.without_damping()
     q0 = np.array([0.01, 0.002, -0.004, 0.003, 0.0, 0.0, 0.05, 0.0])
     loads = simulate(v, FLAT_TOP, 30 * KMH, front_at_hump_s=100.0, duration_s=5.0, q0=q0,
-                     dt_s=0.001, rtol=1e-10)
+                     dt_s=0.001, rtol=1e-10, integrator="dop853")
     assert loads.force_n.min() > 0  # no lift-off: energy formula applies
     dq = np.gradient(loads.q, loads.t_s, axis=1, edge_order=2)
     e = mechanical_energy_j(v, loads.q, dq)[5:-5]
@@ -275,7 +275,7 @@ def test_foh_converges_at_second_order_where_a_wheel_lifts_off(monkeypatch, hump
     import highfi.vehicle as hv
 
     kw = dict(tyre_factor=tf, duration_s=4.0, dt_s=0.002, front_at_hump_s=1.0)
-    ref = simulate(VOLVO_FL6, hump, kmh * KMH, rtol=1e-11, **kw)
+    ref = simulate(VOLVO_FL6, hump, kmh * KMH, rtol=1e-11, integrator="dop853", **kw)
     assert ref.force_n.min() == 0.0  # a wheel lifts off
     static = max(VOLVO_FL6.static_axle_loads_n)
     err = {}
@@ -286,10 +286,14 @@ def test_foh_converges_at_second_order_where_a_wheel_lifts_off(monkeypatch, hump
         assert foh.force_n.min() == 0.0 and np.all(foh.force_n >= 0)
     rates = [math.log2(err[2] / err[4]), math.log2(err[4] / err[8])]
     assert min(rates) > 1.5, rates  # seen: 1.6-2.0
-    dop = simulate(VOLVO_FL6, hump, kmh * KMH, **kw)
+    dop = simulate(VOLVO_FL6, hump, kmh * KMH, integrator="dop853", **kw)
     assert err[8] < 0.5 * np.abs(dop.force_n - ref.force_n).max() / static  # seen: 0.06-0.2
 
 
 def test_unknown_integrator_is_refused():
     with pytest.raises(InputError, match="integrator.*rk4.*dop853"):
         simulate(VOLVO_FL6, FLAT_TOP, 8.0, integrator="rk4")
+    # a tolerance asks for the adaptive integrator: the exact default does not take one
+    with pytest.raises(InputError, match="rtol = 1e-08 is a tolerance of the dop853 "
+                                         "integrator; integrator = 'foh'"):
+        simulate(VOLVO_FL6, FLAT_TOP, 8.0, rtol=1e-8)
