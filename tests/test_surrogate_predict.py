@@ -22,7 +22,7 @@ from highfi.scenario import DISTANCES_M, Scenario
 from surrogate import domain, load_model
 from surrogate import retrain as rt
 from surrogate.cli import main
-from surrogate.dataset import dataset_hash, design, generate, load_dataset
+from surrogate.dataset import dataset_hash, design, generate, load_dataset, read_manifest
 from surrogate.model import save_checkpoint
 from surrogate.toy import ToyRunner
 from surrogate.train import TrainConfig, train_dir
@@ -341,6 +341,22 @@ def test_retrain_stages_resume_and_register(tmp_path, monkeypatch):
         "code_version"] == "0.2.0"
     assert not any("dataset: done before" in s or "train: done before" in s for s in log)
     assert load_model("example-site").meta["dataset"]["code_version"] == highfi.__version__
+    # a set of a version with the same numbers (0.3.0) and of this runner is kept ...
+    doc = json.loads(man.read_text())
+    man.write_text(json.dumps(doc | {"code_version": "0.3.0"}))
+    log = []
+    rt.retrain(SITE, **(kw | {"config": other, "echo": log.append}))
+    assert not any("moved to" in s for s in log), log
+    assert any("dataset: done before, skipped" in s for s in log)
+    assert any("train: done before, skipped" in s for s in log)
+    # ... one of another runner (0.3.0's DOP853 default, say) is moved aside
+    man.write_text(json.dumps(doc | {"code_version": "0.3.0", "runner": "highfi.pipeline.run"}))
+    log = []
+    rt.retrain(SITE, **(kw | {"config": other, "echo": log.append}))
+    assert any("with the runner highfi.pipeline.run, this run uses toy-smooth" in s
+               for s in log), log
+    assert (work / "dataset.v0.3.0").is_dir()
+    assert read_manifest(work / "dataset")["runner"] == "toy-smooth"
     # a bad soil file fails before anything is written
     bad = tmp_path / "bad.toml"
     bad.write_text('id = "x"\nname = "x"\n[[layer]]\nyoungs_modulus_pa = -1\n')
