@@ -56,7 +56,7 @@ def _add_generation(p) -> None:
                    help="highfi: the full solver with its default vehicle integrator (foh "
                         "from 0.4.0, the default); highfi-foh: the same, named; "
                         "highfi-dop853: the full solver with DOP853, the default up to 0.3.0 "
-                        "(3.7 times slower; a set of its own); toy: the synthetic test model")
+                        "(about 3 times slower; a set of its own); toy: the synthetic test model")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 

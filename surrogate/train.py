@@ -20,7 +20,8 @@ stopping uses the same loss on the validation rows.
 missed in the worst cells, so :func:`validation_column_weights` weighs each output by an
 earlier model's median error on the validation rows (``surrogate train
 --column-weights-from MODEL_DIR``): in docs/surrogate.md, Diagnosis item 10, that took 6-8 %
-off the worst median and the worst p95 of one member at the same overall median.
+off the worst median and the worst p95 of one member at the same overall median, and 5 %
+off the worst median (nothing off the worst p95) of the five-member ensemble.
 """
 
 from __future__ import annotations
