@@ -13,7 +13,14 @@ import numpy as np
 from highfi.errors import InputError, check_range
 from highfi.road import DEFAULTS, Hump, load_profile
 from highfi.tyre import CONTACT_MODELS
-from highfi.vehicle import PRESETS, AxleLoads, get_vehicle, simulate
+from highfi.vehicle import (
+    DEFAULT_INTEGRATOR,
+    INTEGRATORS,
+    PRESETS,
+    AxleLoads,
+    get_vehicle,
+    simulate,
+)
 
 CSV_COLUMNS = ("t_s", "x_front_m", "x_rear_m", "F_front_N", "F_rear_N")
 
@@ -61,7 +68,8 @@ def loads_from_args(args: argparse.Namespace) -> tuple[Hump, AxleLoads]:
     hump = hump_from_args(args)
     vehicle = get_vehicle(args.vehicle)
     loads = simulate(vehicle, hump, speed_kmh / 3.6, tyre_factor=args.tyre_factor,
-                     contact=args.contact, duration_s=args.duration_s, dt_s=args.dt_s)
+                     contact=args.contact, duration_s=args.duration_s, dt_s=args.dt_s,
+                     integrator=args.integrator)
     return hump, loads
 
 
@@ -141,6 +149,9 @@ def add_parser(sub) -> None:
     add_scenario_arguments(p)
     p.add_argument("--duration-s", type=float, default=5.0, help="record length in s (5)")
     p.add_argument("--dt-s", type=float, default=0.005, help="output time step in s (0.005)")
+    p.add_argument("--integrator", default=DEFAULT_INTEGRATOR, choices=INTEGRATORS,
+                   help=f"the vehicle's time integrator ({DEFAULT_INTEGRATOR}; dop853: the "
+                        "default up to 0.3.0)")
     p.add_argument("--out", type=Path, default=None, help="CSV file (default: stdout)")
     p.add_argument("--plot", type=Path, default=None, help="PNG of forces and profile")
     p.set_defaults(func=run_loads)

@@ -38,6 +38,13 @@ def test_point_contact_and_tyre_factor_flags(tmp_path):
     table = np.loadtxt(out, delimiter=",", skiprows=1)
     ref = simulate(VOLVO_FL6, Hump.default("flat-top"), 30 / 3.6, contact="point", tyre_factor=5)
     np.testing.assert_allclose(table[:, 3:].T, ref.force_n, atol=1e-3)
+    # --integrator dop853: the default up to 0.3.0 (the default is foh)
+    assert main(["loads", "--integrator", "dop853", "--out", str(out)]) == 0
+    table = np.loadtxt(out, delimiter=",", skiprows=1)
+    dop = simulate(VOLVO_FL6, Hump.default("flat-top"), 30 / 3.6, integrator="dop853")
+    foh = simulate(VOLVO_FL6, Hump.default("flat-top"), 30 / 3.6)
+    np.testing.assert_allclose(table[:, 3:].T, dop.force_n, atol=1e-3)
+    assert np.abs(dop.force_n - foh.force_n).max() > 1e-2  # the flag does something
 
 
 @pytest.mark.parametrize(
