@@ -5,9 +5,10 @@ Run: python benchmarks/vehicle_integrator.py [--n 100] [--start 0] [--json FILE]
 
 For each of ``--n`` scenarios of the ducarne2017 Sobol design (seed 0, from ``--start``)
 the axle loads are computed three ways on the production Green's function's time grid:
-DOP853 at the production tolerance (rtol 1e-5, what the training sets use), the exact
-piecewise-linear integration "foh" (``highfi.vehicle.simulate(..., integrator="foh")``),
-and DOP853 at rtol 1e-11 as the reference. Printed:
+DOP853 at the production tolerance (rtol 1e-5, the default up to code version 0.3.0), the
+exact piecewise-linear integration "foh" (``highfi.vehicle.simulate(..., integrator="foh")``,
+the default from 0.4.0 and what the shipped ducarne2017 set is made with), and DOP853 at
+rtol 1e-11 as the reference. Printed:
 
 - the error of each in the contact forces, max |P - P_ref| / largest static axle load,
   median / p95 / max over the scenarios, split by wheel lift-off;

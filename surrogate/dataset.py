@@ -505,13 +505,12 @@ def generate(
                              "use another directory") from None
         made_by = old.get("code_version")
         earlier = list(old.get("earlier_code_versions", []))
-        if made_by != manifest["code_version"] and results_unchanged_since(made_by):
-            # the same numbers (SAME_RESULTS): resumed, once a few stored rows are run
-            # again bit for bit; the manifest keeps the versions that made rows
+        # a set of a version with the same numbers (SAME_RESULTS) is resumed, once a few of
+        # its rows are run again bit for bit; the manifest keeps the versions that made rows
+        other_version = made_by != manifest["code_version"] and results_unchanged_since(made_by)
+        if other_version:
             earlier = sorted({*earlier, str(made_by)})
             old = old | {"code_version": manifest["code_version"]}
-        else:
-            made_by = None
         diff = _same_dataset(old, manifest)
         if diff and _is_extension(old, manifest, shape_idx, cont):
             diff = []  # a larger n of the same Sobol design: its shards are kept
@@ -519,7 +518,7 @@ def generate(
             raise InputError(f"dataset {str(out)!r} holds a different dataset (differs in: "
                              f"{', '.join(diff)}); resume only with the same parameters, or "
                              "use another directory")
-        if made_by is not None:
+        if other_version:
             _check_stored_rows(load_dataset(out), runner, manifest,
                                f"dataset {str(out)!r} (made by code version {made_by}, "
                                f"{SAME_RESULTS[made_by]})")

@@ -260,9 +260,10 @@ def _set_aside_older_dataset(ctx: RetrainContext) -> None:
         k += 1
         aside = ctx.work / f"dataset.v{made_by}-{k}"
     ctx.dataset_dir.rename(aside)
-    why = NOT_REUSABLE.get(made_by, "its results may differ from this version's") \
-        if not results_unchanged_since(made_by) else \
-        f"with the runner {old.get('runner')}, this run uses {runner}"
+    if results_unchanged_since(made_by):  # the same numbers, but another runner
+        why = f"with the runner {old.get('runner')}, this run uses {runner}"
+    else:
+        why = NOT_REUSABLE.get(made_by, "its results may differ from this version's")
     ctx.echo(f"the training set in {ctx.dataset_dir} was made by code version {made_by} "
              f"({why}); moved to {aside.name}, and the stages dataset, "
              f"{', '.join(TRAINING_STAGES)} run again with {highfi.__version__}")

@@ -67,10 +67,15 @@ def split_labels(df, split: dict) -> np.ndarray:
                     split["test_fraction"])
 
 
+def split_params(config: TrainConfig) -> dict:
+    """The split of ``config`` as a checkpoint stores it (``meta["split"]``, less counts)."""
+    return {"seed": config.seed, "val_fraction": config.val_fraction,
+            "test_fraction": config.test_fraction}
+
+
 def split_frame(df, config: TrainConfig) -> dict[str, np.ndarray]:
     """Row positions of the train / val / test scenarios of a training table."""
-    lab = split_labels(df, {"seed": config.seed, "val_fraction": config.val_fraction,
-                            "test_fraction": config.test_fraction})
+    lab = split_labels(df, split_params(config))
     return {name: np.flatnonzero(lab == k) for k, name in enumerate(("train", "val", "test"))}
 
 
@@ -132,8 +137,7 @@ def validation_column_weights(model: SurrogateModel, df, config: TrainConfig
     (seed and fractions), or its validation scenarios would include rows it trained on.
     Returns (weights, a record of where they came from for meta.json)."""
     split = model.meta.get("split", {})
-    want = {"seed": config.seed, "val_fraction": config.val_fraction,
-            "test_fraction": config.test_fraction}
+    want = split_params(config)
     got = {k: split.get(k) for k in want}
     if got != want:
         raise InputError(f"column weights: the model was trained with the split {got}, this "
@@ -261,9 +265,9 @@ def train(df, config: TrainConfig | None = None, *, progress=None
                     "design": manifest.get("design"), "green_hash": manifest.get("green_hash"),
                     "code_version": manifest.get("code_version"),
                     "runner": manifest.get("runner")},
-        "split": {"seed": config.seed, "val_fraction": config.val_fraction,
-                  "test_fraction": config.test_fraction, "method": "splitmix64(index, seed)",
-                  "n_train": int(len(tr)), "n_val": int(len(va)), "n_test": int(len(te))},
+        "split": split_params(config) | {
+            "method": "splitmix64(index, seed)",
+            "n_train": int(len(tr)), "n_val": int(len(va)), "n_test": int(len(te))},
         "train_config": config.to_json(),
         "history": {k: v for k, v in history.items() if k not in ("train_loss", "val_loss")},
         "versions": versions(),
