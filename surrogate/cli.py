@@ -123,13 +123,28 @@ def cmd_dataset(args) -> int:
 
 
 def cmd_train(args) -> int:
-    from surrogate.train import epoch_bar, train_dir
+    from surrogate.train import epoch_bar, state_epoch, train_dir, training_state_path
 
     config = _train_config(args)
+    state = training_state_path(args.out)
+    done = None if args.restart else state_epoch(state)
+    if done is not None:
+        print(f"resuming the training from the end of epoch {done} ({state}; --restart to "
+              "start from epoch 1)", file=sys.stderr)
     bar = None if args.quiet else epoch_bar(config.max_epochs)
     try:
         out = train_dir(args.data, args.out, config, weights_format=args.weights_format,
-                        progress=bar, column_weights_from=args.column_weights_from)
+                        progress=bar, column_weights_from=args.column_weights_from,
+                        restart=args.restart)
+    except KeyboardInterrupt:
+        if bar is not None:
+            bar.close()
+            bar = None
+        done = state_epoch(state)
+        if done is not None:
+            print(f"training state kept at the end of epoch {done} in {state}; run the "
+                  "same command again to go on", file=sys.stderr)
+        raise
     finally:
         if bar is not None:
             bar.close()
@@ -239,6 +254,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="weigh each output's error in the loss by this model's (directory "
                    "or soil id) median error on the validation scenarios; the model must "
                    "have the same split (default: equal weights)")
+    p.add_argument("--restart", action="store_true",
+                   help="discard an interrupted training's state (.<out>.training-state.pt "
+                   "beside --out) and train from epoch 1; without it the same command goes "
+                   "on from the last saved epoch")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     _add_training(p)
     p.set_defaults(func=cmd_train)

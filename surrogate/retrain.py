@@ -10,7 +10,8 @@ command skips the finished stages and resumes the interrupted one:
                  ``data/green/.<soil id>.partial/`` first, renamed into place when complete;
                  kept if a Green's function of exactly this soil and spec is already stored
 3. ``dataset``   the training set in ``<work>/dataset`` (itself resumable shard by shard)
-4. ``train``     the ensemble in ``<work>/model``
+4. ``train``     the ensemble in ``<work>/model`` (an interrupted training goes on from
+                 its last saved epoch: ``surrogate.train.training_state_path``)
 5. ``evaluate``  test-split errors and baselines in ``<work>/evaluation``
 6. ``register``  copy model + evaluation to ``data/models/<soil id>/`` atomically (a
                  temporary directory renamed into place), where ``load_model(soil id)``
@@ -275,6 +276,16 @@ def marker_path(work: Path, stage: str) -> Path:
     return work / "stages" / f"{stage}.done"
 
 
+def _rerun_training_stages(work: Path) -> None:
+    """Forget the finished training stages and an interrupted training's state (which
+    belongs to the old settings or the old set)."""
+    from surrogate.train import training_state_path
+
+    for stage in TRAINING_STAGES:
+        marker_path(work, stage).unlink(missing_ok=True)
+    training_state_path(work / "model").unlink(missing_ok=True)
+
+
 def retrain(soil_file: str | Path, *, work: str | Path | None = None, n: int = 4000,
             seed: int = 0, jobs: int = 2, backend: str = "loky", scheduler=None,
             config: TrainConfig | None = None, runner=None, progress: bool = True,
@@ -312,8 +323,7 @@ def retrain(soil_file: str | Path, *, work: str | Path | None = None, n: int = 4
             echo(f"training settings changed ({', '.join(changed)}): the stages "
                  f"{', '.join(TRAINING_STAGES)} run again, the Green's functions and the "
                  "training set are kept")
-            for stage in TRAINING_STAGES:
-                marker_path(work, stage).unlink(missing_ok=True)
+            _rerun_training_stages(work)
             write_json(ppath, params)
     else:
         write_json(ppath, params)
@@ -327,8 +337,7 @@ def retrain(soil_file: str | Path, *, work: str | Path | None = None, n: int = 4
         if stage == "train" and marker.exists() and _model_is_stale(ctx):
             echo("the training set changed since the model was trained (dataset hash): the "
                  f"stages {', '.join(TRAINING_STAGES)} run again")
-            for again in TRAINING_STAGES:
-                marker_path(work, again).unlink(missing_ok=True)
+            _rerun_training_stages(work)
         if stage != "soil" and marker.exists():
             echo(f"[{i}/{len(STAGES)}] {stage}: done before, skipped")
             continue

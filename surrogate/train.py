@@ -22,12 +22,26 @@ earlier model's median error on the validation rows (``surrogate train
 --column-weights-from MODEL_DIR``): in docs/surrogate.md, Diagnosis item 10, that took 6-8 %
 off the worst median and the worst p95 of one member at the same overall median, and 5 %
 off the worst median (nothing off the worst p95) of the five-member ensemble.
+
+Training resumes. With ``state_file`` (``surrogate train`` and ``surrogate retrain`` use
+:func:`training_state_path` of the output directory) the whole state of the loop at the end
+of an epoch (weights, Adam's moments, the schedule, the shuffling generator, each member's
+best weights and epoch, the history) is written there atomically at most every
+``state_every_s`` seconds and when the run is interrupted (Ctrl-C, SIGTERM, an error).
+Run again with the same configuration and rows, training goes on from that epoch and ends
+with the weights of an uninterrupted run, bit for bit for the same number of threads
+(``test_interrupted_training_resumes_to_the_same_weights``). A state of another
+configuration or other rows is refused, not silently continued.
 """
 
 from __future__ import annotations
 
 import copy
+import hashlib
 import math
+import os
+import re
+import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import replace
@@ -92,10 +106,16 @@ def _log_bounds(bounds) -> tuple[np.ndarray, np.ndarray]:
 
 def fit(x_train: np.ndarray, y_train: np.ndarray, x_val: np.ndarray, y_val: np.ndarray,
         config: TrainConfig, bounds=domain.BOUNDS,
-        progress: Callable[[int, float], None] | None = None) -> tuple[Ensemble, dict]:
+        progress: Callable[[int, float], None] | None = None, *,
+        state_file: str | Path | None = None, state_every_s: float = 60.0
+        ) -> tuple[Ensemble, dict]:
     """Train an ensemble on raw features ``x`` (n, N_FEATURES) and ln outputs ``y`` (n, 184).
 
     Early stopping looks at ``(x_val, y_val)`` only. Returns (model in eval mode, history).
+
+    ``state_file``: where the loop's state is kept (module docstring); an existing one of
+    the same configuration and rows is resumed from, one of another is refused. The caller
+    deletes it once the model is saved.
     """
     if len(x_train) < 2 or len(x_val) < 1:
         raise InputError(f"training needs >= 2 training and >= 1 validation scenarios; got "
@@ -106,7 +126,8 @@ def fit(x_train: np.ndarray, y_train: np.ndarray, x_val: np.ndarray, y_val: np.n
         torch.set_num_threads(int(config.threads))
     torch.use_deterministic_algorithms(True)
     try:
-        return _fit(x_train, y_train, x_val, y_val, config, bounds, progress)
+        return _fit(x_train, y_train, x_val, y_val, config, bounds, progress,
+                    None if state_file is None else Path(state_file), state_every_s)
     finally:
         torch.set_num_threads(old_threads)
         torch.use_deterministic_algorithms(old_det)
@@ -162,7 +183,88 @@ def validation_column_weights(model: SurrogateModel, df, config: TrainConfig
     return weights, source
 
 
-def _fit(x_train, y_train, x_val, y_val, config, bounds, progress):
+STATE_FORMAT = "hump-vibration-training-state"
+STATE_FORMAT_VERSION = 1
+# what may differ between the runs of one resumed training (the rest must be equal)
+_RESUMABLE_CHANGES = ("threads", "max_seconds")
+
+
+def training_state_path(out: str | Path) -> Path:
+    """The training state of the checkpoint directory ``out``: a hidden sibling file
+    (``out`` itself is replaced whole when the checkpoint is written)."""
+    out = Path(out)
+    return out.parent / f".{out.name}.training-state.pt"
+
+
+def state_epoch(state_file: str | Path) -> int | None:
+    """The last finished epoch stored in a training state (None: no state there)."""
+    path = Path(state_file)
+    if not path.is_file():
+        return None
+    return int(_read_state(path)["epoch"])
+
+
+def _state_key(x_train, y_train, x_val, y_val, config: TrainConfig) -> dict:
+    """What a stored state must match to be resumed: the configuration (less what may
+    change between runs) and a digest of the training and validation rows."""
+    digest = hashlib.sha256()
+    for a in (x_train, y_train, x_val, y_val):
+        a = np.ascontiguousarray(a, dtype=np.float64)
+        digest.update(str(a.shape).encode())
+        digest.update(a.tobytes())
+    cfg = {k: v for k, v in config.to_json().items() if k not in _RESUMABLE_CHANGES}
+    return {"config": cfg, "rows_sha256": digest.hexdigest(), "torch": str(torch.__version__)}
+
+
+def _read_state(path: Path) -> dict:
+    """Load a training state without executing anything (``weights_only=True``)."""
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # noqa: BLE001 - any unreadable file gets the same message
+        first = re.sub(r"\x1b\[[0-9;]*m", "", str(exc)).strip().split("\n")[0].split(". ")[0]
+        raise InputError(f"training state {str(path)!r} cannot be read ({type(exc).__name__}: "
+                         f"{first}); delete it (or pass --restart) to train from the start"
+                         ) from None
+    if not (isinstance(state, dict) and state.get("format") == STATE_FORMAT
+            and state.get("format_version") == STATE_FORMAT_VERSION):
+        raise InputError(f"training state {str(path)!r} is not a training state of format "
+                         f"{STATE_FORMAT} version {STATE_FORMAT_VERSION}; delete it (or pass "
+                         "--restart) to train from the start")
+    return state
+
+
+def _check_state_key(path: Path, state: dict, key: dict) -> None:
+    got = state["key"]
+    if got == key:
+        return
+    why = []
+    for k in sorted(set(got["config"]) | set(key["config"])):
+        if got["config"].get(k) != key["config"].get(k):
+            why.append(f"{k} {got['config'].get(k)!r} there, {key['config'].get(k)!r} now")
+    if got["rows_sha256"] != key["rows_sha256"]:
+        why.append("other training or validation rows")
+    if got["torch"] != key["torch"]:
+        why.append(f"torch {got['torch']} there, {key['torch']} now")
+    raise InputError(f"training state {str(path)!r} belongs to another training ("
+                     + "; ".join(why) + "); delete it (or pass --restart) to train from the "
+                     "start, or give the settings it was made with")
+
+
+def _write_state(path: Path, state: dict) -> None:
+    """torch.save to a temporary sibling, then rename: the file is old or new, never half."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.tmp-")
+    os.close(fd)
+    try:
+        torch.save(state, tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _fit(x_train, y_train, x_val, y_val, config, bounds, progress, state_file=None,
+         state_every_s=60.0):
     torch.manual_seed(config.seed)
     gen = torch.Generator().manual_seed(config.seed)
     model = Ensemble(config.model_config)
@@ -191,56 +293,108 @@ def _fit(x_train, y_train, x_val, y_val, config, bounds, progress):
     best_epoch = np.zeros(m, dtype=int)
     best_params = [p.detach().clone() for p in model.parameters()]
     history = {"train_loss": [], "val_loss": []}
-    t0 = time.perf_counter()
     epoch = 0
-    stopped_by = "max_epochs"
-    for epoch in range(1, config.max_epochs + 1):
-        model.train()
-        perm = torch.stack([torch.randperm(n, generator=gen) for _ in range(m)])  # (m, n)
-        total = 0.0
-        for s in range(steps):
-            idx = perm[:, s * bs:(s + 1) * bs]          # (m, b): each member its own rows
-            pred = model(xt[idx])
-            loss = loss_of(pred, yt[idx]).sum()
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
-            sched.step()
-            total += float(loss.detach()) / m
-        model.eval()
-        with torch.no_grad():
-            vl = loss_of(model(xv), yv).numpy()
-        better = vl < best
-        if better.any():
+    stopped_by = None
+    seconds_before = 0.0          # training time of the earlier runs of a resumed training
+    segments = []                 # (first epoch, threads) of each run
+    key = _state_key(x_train, y_train, x_val, y_val, config) if state_file else None
+    if state_file is not None and state_file.is_file():
+        state = _read_state(state_file)
+        _check_state_key(state_file, state, key)
+        model.load_state_dict(state["model"])
+        opt.load_state_dict(state["optimizer"])
+        sched.load_state_dict(state["scheduler"])
+        gen.set_state(state["generator"])
+        best = state["best"].numpy().astype(np.float64)
+        best_epoch = state["best_epoch"].numpy().astype(int)
+        best_params = [t.clone() for t in state["best_params"]]
+        history = {k: list(v) for k, v in state["history"].items()}
+        epoch, stopped_by = int(state["epoch"]), state["stopped_by"]
+        seconds_before, segments = float(state["seconds"]), list(state["segments"])
+    segments.append([epoch + 1, torch.get_num_threads()])
+    t0 = time.perf_counter()
+
+    def snapshot() -> dict:
+        """The loop's state at the end of epoch ``epoch`` (copies, so training may go on)."""
+        return {"format": STATE_FORMAT, "format_version": STATE_FORMAT_VERSION, "key": key,
+                "epoch": epoch, "stopped_by": stopped_by,
+                "seconds": seconds_before + time.perf_counter() - t0,
+                "segments": [list(x) for x in segments],
+                "model": copy.deepcopy(model.state_dict()),
+                "optimizer": copy.deepcopy(opt.state_dict()),
+                "scheduler": copy.deepcopy(sched.state_dict()),
+                "generator": gen.get_state(),
+                "best": torch.as_tensor(best.copy()), "best_epoch": torch.as_tensor(best_epoch),
+                "best_params": [t.clone() for t in best_params],
+                "history": {k: list(v) for k, v in history.items()}}
+
+    last = snapshot() if state_file is not None else None
+    written = time.perf_counter()
+    try:
+        while stopped_by is None and epoch < config.max_epochs:
+            epoch += 1
+            model.train()
+            perm = torch.stack([torch.randperm(n, generator=gen) for _ in range(m)])  # (m, n)
+            total = 0.0
+            for s in range(steps):
+                idx = perm[:, s * bs:(s + 1) * bs]          # (m, b): each member its own rows
+                pred = model(xt[idx])
+                loss = loss_of(pred, yt[idx]).sum()
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                opt.step()
+                sched.step()
+                total += float(loss.detach()) / m
+            model.eval()
             with torch.no_grad():
-                for bp, p in zip(best_params, model.parameters(), strict=True):
-                    bp[better] = p[better]
-            best[better] = vl[better]
-            best_epoch[better] = epoch
-        history["train_loss"].append(total / steps)
-        history["val_loss"].append(float(vl.mean()))
-        if progress is not None:
-            progress(epoch, float(vl.mean()))
-        if np.all(epoch - best_epoch >= config.patience):
-            stopped_by = "patience"
-            break
-        if config.max_seconds is not None and time.perf_counter() - t0 > config.max_seconds:
-            stopped_by = "max_seconds"
-            break
+                vl = loss_of(model(xv), yv).numpy()
+            better = vl < best
+            if better.any():
+                with torch.no_grad():
+                    for bp, p in zip(best_params, model.parameters(), strict=True):
+                        bp[better] = p[better]
+                best[better] = vl[better]
+                best_epoch[better] = epoch
+            history["train_loss"].append(total / steps)
+            history["val_loss"].append(float(vl.mean()))
+            if np.all(epoch - best_epoch >= config.patience):
+                stopped_by = "patience"
+            elif (config.max_seconds is not None
+                  and seconds_before + time.perf_counter() - t0 > config.max_seconds):
+                stopped_by = "max_seconds"
+            elif epoch == config.max_epochs:
+                stopped_by = "max_epochs"
+            if state_file is not None:
+                last = snapshot()
+                if stopped_by is not None or time.perf_counter() - written >= state_every_s:
+                    _write_state(state_file, last)
+                    written = time.perf_counter()
+            if progress is not None:
+                progress(epoch, float(vl.mean()))
+    except BaseException:  # Ctrl-C, SIGTERM or a failure: keep the last finished epoch
+        if last is not None and last["epoch"] > 0:
+            _write_state(state_file, last)
+        raise
     with torch.no_grad():
         for bp, p in zip(best_params, model.parameters(), strict=True):
             p.copy_(bp)
     model.eval()
-    history.update({"epochs": epoch, "stopped_by": stopped_by,
-                    "best_epoch": best_epoch.tolist(),
-                    "best_val_loss": best.tolist(), "seconds": time.perf_counter() - t0})
+    history.update({"epochs": epoch, "stopped_by": stopped_by or "max_epochs",
+                    "best_epoch": best_epoch.tolist(), "best_val_loss": best.tolist(),
+                    "seconds": seconds_before + time.perf_counter() - t0})
+    if len(segments) > 1:   # a resumed training: when each run began, on how many threads
+        history["runs"] = [{"from_epoch": int(a), "threads": int(b)} for a, b in segments]
     return model, history
 
 
-def train(df, config: TrainConfig | None = None, *, progress=None
+def train(df, config: TrainConfig | None = None, *, progress=None,
+          state_file: str | Path | None = None, state_every_s: float = 60.0
           ) -> tuple[SurrogateModel, dict]:
     """Train on a training table (:func:`surrogate.dataset.load_dataset`); return the model
-    and its metadata (test metrics included, computed once after training)."""
+    and its metadata (test metrics included, computed once after training).
+
+    ``state_file``, ``state_every_s``: keep (and resume from) the training loop's state
+    there (:func:`fit`)."""
     config = config or TrainConfig()
     manifest = df.attrs.get("manifest", {})
     bounds = domain.bounds_from_json(manifest["design"]["bounds"]) if manifest else \
@@ -252,7 +406,8 @@ def train(df, config: TrainConfig | None = None, *, progress=None
     logy = np.log(y)
     parts = split_frame(df, config)
     tr, va, te = parts["train"], parts["val"], parts["test"]
-    ens, history = fit(x[tr], logy[tr], x[va], logy[va], config, bounds, progress)
+    ens, history = fit(x[tr], logy[tr], x[va], logy[va], config, bounds, progress,
+                       state_file=state_file, state_every_s=state_every_s)
     meta = {
         "soil": manifest.get("soil", "ducarne2017"),
         "vehicle": manifest.get("vehicle", domain.DEFAULT_VEHICLE),
@@ -367,12 +522,19 @@ def epoch_bar(max_epochs: int) -> Callable[[int, float], None]:
 
 def train_dir(data: str | Path, out: str | Path, config: TrainConfig | None = None, *,
               progress=None, weights_format: str = "auto",
-              column_weights_from: str | Path | None = None) -> Path:
+              column_weights_from: str | Path | None = None, restart: bool = False) -> Path:
     """``surrogate train``: load the set in ``data``, train, write the checkpoint to ``out``.
+
+    The training resumes from :func:`training_state_path` of ``out`` when a state of the
+    same configuration and rows is there (``restart``: delete it and start from epoch 1);
+    the state is deleted once the checkpoint is written.
 
     ``column_weights_from``: a model directory (or registered soil id) whose validation
     errors give the loss's weights per output (:func:`validation_column_weights`)."""
     config = config or TrainConfig()
+    state_file = training_state_path(out)
+    if restart:
+        state_file.unlink(missing_ok=True)
     df = load_dataset(data)
     source = None
     if column_weights_from is not None:
@@ -380,9 +542,11 @@ def train_dir(data: str | Path, out: str | Path, config: TrainConfig | None = No
                                                     config)
         source["model"] = str(column_weights_from)
         config = replace(config, column_weights=weights)
-    model, meta = train(df, config, progress=progress)
+    model, meta = train(df, config, progress=progress, state_file=state_file)
     meta = copy.deepcopy(meta)
     meta["dataset"]["path"] = str(Path(data))
     if source is not None:
         meta["column_weights_source"] = source
-    return save_checkpoint(model.ensemble, out, meta, weights_format=weights_format)
+    saved = save_checkpoint(model.ensemble, out, meta, weights_format=weights_format)
+    state_file.unlink(missing_ok=True)
+    return saved

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import pickle
+import shutil
 import zipfile
 
 import numpy as np
@@ -242,6 +243,101 @@ def test_training_is_reproducible(toy_set):
     sa, sb, sc = (m.ensemble.state_dict() for m in (a, b, c))
     assert all(torch.equal(sa[k], sb[k]) for k in sa)
     assert not all(torch.equal(sa[k], sc[k]) for k in sa)
+
+
+class _Stop(KeyboardInterrupt):
+    """What Ctrl-C or SIGTERM (highfi.cli turns it into KeyboardInterrupt) raises."""
+
+
+def _stop_at(epoch, copy_at=None, copy_to=None):
+    """A progress callback that interrupts the training after ``epoch`` and copies the
+    state file as it stands after ``copy_at`` (what a ``kill -9`` then would leave)."""
+    def progress(e, _val_loss):
+        if e == copy_at:
+            shutil.copyfile(copy_to[0], copy_to[1])
+        if e == epoch:
+            raise _Stop
+    return progress
+
+
+def test_interrupted_training_resumes_to_the_same_weights(toy_set, tmp_path):
+    from surrogate.train import state_epoch
+
+    df = load_dataset(toy_set).iloc[:120]
+    cfg = TrainConfig(**{**TINY.__dict__, "max_epochs": 12, "patience": 12})
+    ref, ref_meta = train(df, cfg)
+    state = tmp_path / "state.pt"
+    kept = tmp_path / "after-epoch-3.pt"
+    with pytest.raises(_Stop):  # the state written each epoch; a copy after epoch 3
+        train(df, cfg, state_file=state, state_every_s=0,
+              progress=_stop_at(7, 3, (state, kept)))
+    assert state_epoch(state) == 7 and state_epoch(kept) == 3
+    a, meta_a = train(df, cfg, state_file=state)           # Ctrl-C after epoch 7
+    b, meta_b = train(df, cfg, state_file=kept)            # kill -9 after epoch 3
+    sr = ref.ensemble.state_dict()
+    for m in (a, b):
+        s = m.ensemble.state_dict()
+        assert all(torch.equal(sr[k], s[k]) for k in sr)
+    for meta in (meta_a, meta_b):
+        assert meta["metrics"]["test"] == ref_meta["metrics"]["test"]
+        for k in ("epochs", "stopped_by", "best_epoch", "best_val_loss"):
+            assert meta["history"][k] == ref_meta["history"][k]
+    assert [r["from_epoch"] for r in meta_a["history"]["runs"]] == [1, 8]
+    assert [r["from_epoch"] for r in meta_b["history"]["runs"]] == [1, 4]
+    assert "runs" not in ref_meta["history"]
+    # a finished training's state gives the same model again without another epoch
+    c, meta_c = train(df, cfg, state_file=state, progress=_stop_at(1))
+    assert torch.equal(c.ensemble.state_dict()["weights.0"], sr["weights.0"])
+    assert state_epoch(state) == 12
+
+
+def test_training_state_of_another_training_or_not_a_state_is_refused(toy_set, tmp_path):
+    df = load_dataset(toy_set).iloc[:120]
+    cfg = TrainConfig(**{**TINY.__dict__, "max_epochs": 3, "patience": 3})
+    state = tmp_path / "state.pt"
+    train(df, cfg, state_file=state)
+    before = state.read_bytes()
+    with pytest.raises(InputError, match=r"belongs to another training \(lr 0.003 there, "
+                                         r"0.001 now\).*--restart"):
+        train(df, TrainConfig(**{**cfg.__dict__, "lr": 1e-3}), state_file=state)
+    with pytest.raises(InputError, match="other training or validation rows"):
+        train(df.iloc[:110], cfg, state_file=state)
+    assert state.read_bytes() == before  # a refusal leaves the state alone
+    # threads may differ between the runs of one training (the result is then valid, but
+    # not bit for bit the one-thread result)
+    train(df, TrainConfig(**{**cfg.__dict__, "threads": 2}), state_file=state)
+    marker = tmp_path / "executed"
+    with open(state, "wb") as f:
+        pickle.dump(_Payload(marker), f, protocol=2)
+    with pytest.raises(InputError, match="cannot be read.*--restart"):
+        train(df, cfg, state_file=state)
+    assert not marker.exists()
+    torch.save({"format": "something else"}, state)
+    with pytest.raises(InputError, match="is not a training state"):
+        train(df, cfg, state_file=state)
+
+
+def test_train_dir_resumes_and_removes_its_state(toy_set, tmp_path):
+    from surrogate.train import training_state_path
+
+    cfg = TrainConfig(**{**TINY.__dict__, "max_epochs": 6, "patience": 6})
+    out = tmp_path / "models" / "site"
+    state = training_state_path(out)
+    assert state == tmp_path / "models" / ".site.training-state.pt"
+    with pytest.raises(_Stop):
+        train_dir(toy_set, out, cfg, progress=_stop_at(2))
+    assert state.is_file() and not out.exists()
+    train_dir(toy_set, out, cfg)
+    assert not state.exists()
+    resumed = load_checkpoint(out)
+    ref = train_dir(toy_set, tmp_path / "ref", cfg)
+    assert json.loads((out / META_FILE).read_text())["history"]["runs"][1]["from_epoch"] == 3
+    sa, sb = resumed[0].state_dict(), load_checkpoint(ref)[0].state_dict()
+    assert all(torch.equal(sa[k], sb[k]) for k in sa)
+    with pytest.raises(_Stop):  # --restart: the state is dropped, training starts again
+        train_dir(toy_set, out, cfg, progress=_stop_at(1))
+    train_dir(toy_set, out, cfg, restart=True, progress=_stop_at(99))
+    assert "runs" not in json.loads((out / META_FILE).read_text())["history"]
 
 
 def test_test_split_never_reaches_training(toy_set):

@@ -25,7 +25,7 @@ from surrogate.cli import main
 from surrogate.dataset import dataset_hash, design, generate, load_dataset, read_manifest
 from surrogate.model import save_checkpoint
 from surrogate.toy import ToyRunner
-from surrogate.train import TrainConfig, train_dir
+from surrogate.train import TrainConfig, train_dir, training_state_path
 
 torch.set_num_threads(1)
 REPO = Path(__file__).resolve().parents[1]
@@ -252,6 +252,45 @@ def test_cli_dataset_train_evaluate(tmp_path, capsys):
     assert "--hidden = '0': widths must be >= 1" in capsys.readouterr().err
 
 
+def test_cli_train_interrupted_then_resumed(tmp_path, capsys, monkeypatch):
+    import surrogate.train as st
+
+    d, m = tmp_path / "d", tmp_path / "m"
+    assert main(["dataset", "--runner", "toy", "--n", "60", "--out", str(d), "--jobs", "1",
+                 "--quiet"]) == 0
+    flags = ["train", "--data", str(d), "--out", str(m), "--hidden", "8", "--members", "2",
+             "--epochs", "5", "--patience", "5"]
+    real_bar = st.epoch_bar
+
+    def stopping_bar(max_epochs):  # Ctrl-C as epoch 2 is reported
+        def update(epoch, val_loss):
+            if epoch == 2:
+                raise KeyboardInterrupt
+        update.close = lambda: None
+        return update
+
+    monkeypatch.setattr(st, "epoch_bar", stopping_bar)
+    assert main(flags) == 130
+    err = capsys.readouterr().err
+    state = tmp_path / ".m.training-state.pt"
+    assert f"training state kept at the end of epoch 2 in {state}" in err
+    assert state.is_file() and not m.exists()
+    monkeypatch.setattr(st, "epoch_bar", real_bar)
+    assert main(flags) == 0
+    err = capsys.readouterr().err
+    assert f"resuming the training from the end of epoch 2 ({state}" in err
+    assert "wrote" in err and not state.exists()
+    runs = json.loads((m / "meta.json").read_text())["history"]["runs"]
+    assert [r["from_epoch"] for r in runs] == [1, 3]
+    monkeypatch.setattr(st, "epoch_bar", stopping_bar)
+    assert main(flags) == 130   # another settings' state is refused, --restart drops it
+    assert main([*flags[:-1], "6"]) == 2
+    assert "belongs to another training (patience 5 there, 6 now)" in capsys.readouterr().err
+    monkeypatch.setattr(st, "epoch_bar", real_bar)
+    assert main([*flags[:-1], "6", "--restart", "--quiet"]) == 0
+    assert "runs" not in json.loads((m / "meta.json").read_text())["history"]
+
+
 # ----------------------------------------------------------------------------- retrain
 
 SITE = REPO / "data" / "soils" / "example_site.toml"
@@ -270,8 +309,11 @@ def test_retrain_stages_resume_and_register(tmp_path, monkeypatch):
     monkeypatch.setattr(rt, "_compute_green", _fake_green(calls))
     real_train = rt.stage_train
 
-    def failing_train(ctx):
-        raise RuntimeError("interrupted during training")
+    def failing_train(ctx):  # the real training, stopped after its second epoch
+        def stop(epoch, val_loss):
+            if epoch == 2:
+                raise RuntimeError("interrupted during training")
+        train_dir(ctx.dataset_dir, ctx.model_dir, ctx.config, progress=stop)
 
     monkeypatch.setattr(rt, "stage_train", failing_train)
     kw = dict(n=60, seed=1, jobs=1, config=TINY, runner=ToyRunner(), progress=False,
@@ -283,6 +325,8 @@ def test_retrain_stages_resume_and_register(tmp_path, monkeypatch):
     assert done == ["dataset", "green", "soil"]
     assert (tmp_path / "data" / "green" / "example-site" / "green.npz").is_file()
     assert not (tmp_path / "data" / "models" / "example-site").exists()
+    state = training_state_path(work / "model")
+    assert state.is_file()
 
     monkeypatch.setattr(rt, "stage_train", real_train)
     real_dataset = rt.stage_dataset
@@ -295,6 +339,8 @@ def test_retrain_stages_resume_and_register(tmp_path, monkeypatch):
     m = load_model("example-site")
     assert m.soil == "example-site"
     assert m.meta["dataset"]["green_hash"] is not None
+    assert [r["from_epoch"] for r in m.meta["history"]["runs"]] == [1, 3]  # went on
+    assert not state.exists()
     s = Scenario.from_dict(SEED_CASE | {"soil": "example-site"})
     assert m.predict([s])[0].source == "surrogate"
     assert {"meta.json", "soil.toml", "evaluation"} <= {p.name for p in target.iterdir()}
@@ -306,6 +352,7 @@ def test_retrain_stages_resume_and_register(tmp_path, monkeypatch):
     # ... but other training settings redo the training stages only, on the same set
     log = []
     other = TrainConfig(**{**TINY.__dict__, "loss": "mse"})
+    state.write_bytes(b"an interrupted training of the old settings")  # dropped, not read
     rt.retrain(SITE, **(kw | {"config": other, "echo": log.append}))
     assert any("training settings changed (loss)" in s for s in log), log
     assert any("dataset: done before, skipped" in s for s in log)
