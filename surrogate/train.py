@@ -507,16 +507,25 @@ def calibrate_dir(model_dir: str | Path, data: str | Path, level: float = 0.95, 
 
 def epoch_bar(max_epochs: int) -> Callable[[int, float], None]:
     """A tqdm bar over the epochs as the ``progress(epoch, val_loss)`` callback of
-    :func:`train` (call its ``close()`` when done)."""
+    :func:`train` (call its ``close()`` when done). The bar is drawn at the first finished
+    epoch, so that an error before training (a bad path) is not printed under it; a resumed
+    training's bar starts at its first epoch."""
     from tqdm.auto import tqdm
 
-    bar = tqdm(total=max_epochs, unit="epoch", desc="training")
+    bars = []
 
     def update(epoch: int, val_loss: float) -> None:
-        bar.update(epoch - bar.n)
-        bar.set_postfix(val_loss=f"{val_loss:.2e}", refresh=False)
+        if not bars:
+            bars.append(tqdm(total=max_epochs, initial=epoch - 1, unit="epoch",
+                             desc="training"))
+        bars[0].update(epoch - bars[0].n)
+        bars[0].set_postfix(val_loss=f"{val_loss:.2e}", refresh=False)
 
-    update.close = bar.close
+    def close() -> None:
+        if bars:
+            bars[0].close()
+
+    update.close = close
     return update
 
 

@@ -243,8 +243,11 @@ def test_cli_dataset_train_evaluate(tmp_path, capsys):
                  str(m)]) == 0
     weights = json.loads((w / "meta.json").read_text())["train_config"]["column_weights"]
     assert len(weights) == 184 and np.isclose(np.mean(weights), 1.0) and np.std(weights) > 0
+    capsys.readouterr()
     assert main(["train", "--data", str(d), "--out", str(w), "--column-weights-from",
                  str(tmp_path / "no-model")]) == 2
+    err = capsys.readouterr().err   # the message alone: no epoch bar drawn above it
+    assert "no-model" in err and "training:" not in err
     assert main(["train", "--data", str(tmp_path / "nothing"), "--out", str(m)]) == 2
     with pytest.raises(SystemExit) as exc:  # argparse's own errors: status 2
         main(["train", "--data", str(d), "--out", str(m), "--hidden", "0"])
