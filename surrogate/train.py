@@ -311,6 +311,9 @@ def _fit(x_train, y_train, x_val, y_val, config, bounds, progress, state_file=No
         history = {k: list(v) for k, v in state["history"].items()}
         epoch, stopped_by = int(state["epoch"]), state["stopped_by"]
         seconds_before, segments = float(state["seconds"]), list(state["segments"])
+        if stopped_by == "max_seconds" and (config.max_seconds is None
+                                            or seconds_before < config.max_seconds):
+            stopped_by = None   # stopped by a wall-time cap that is now raised: go on
     segments.append([epoch + 1, torch.get_num_threads()])
     t0 = time.perf_counter()
 

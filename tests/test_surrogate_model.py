@@ -315,6 +315,13 @@ def test_training_state_of_another_training_or_not_a_state_is_refused(toy_set, t
     torch.save({"format": "something else"}, state)
     with pytest.raises(InputError, match="is not a training state"):
         train(df, cfg, state_file=state)
+    # a run stopped by its wall-time cap goes on when the cap is raised
+    state.unlink()
+    _, meta = train(df, TrainConfig(**{**cfg.__dict__, "max_seconds": 1e-9}),
+                    state_file=state)
+    assert meta["history"]["stopped_by"] == "max_seconds" and meta["history"]["epochs"] == 1
+    _, meta = train(df, cfg, state_file=state)
+    assert meta["history"]["stopped_by"] == "max_epochs" and meta["history"]["epochs"] == 3
 
 
 def test_train_dir_resumes_and_removes_its_state(toy_set, tmp_path):
