@@ -41,7 +41,6 @@ import hashlib
 import math
 import os
 import re
-import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import replace
@@ -251,15 +250,15 @@ def _check_state_key(path: Path, state: dict, key: dict) -> None:
 
 
 def _write_state(path: Path, state: dict) -> None:
-    """torch.save to a temporary sibling, then rename: the file is old or new, never half."""
+    """torch.save to a temporary sibling, then rename: the file is old or new, never half
+    (and, unlike a ``mkstemp`` file, readable as the umask allows)."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.tmp-")
-    os.close(fd)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
         torch.save(state, tmp)
         os.replace(tmp, path)
     except BaseException:
-        Path(tmp).unlink(missing_ok=True)
+        tmp.unlink(missing_ok=True)
         raise
 
 

@@ -334,6 +334,10 @@ def test_train_dir_resumes_and_removes_its_state(toy_set, tmp_path):
     with pytest.raises(_Stop):
         train_dir(toy_set, out, cfg, progress=_stop_at(2))
     assert state.is_file() and not out.exists()
+    plain = tmp_path / "plain"
+    plain.write_text("")   # the state is as readable as any file written here
+    assert state.stat().st_mode == plain.stat().st_mode
+    assert not list(state.parent.glob("*.tmp"))
     train_dir(toy_set, out, cfg)
     assert not state.exists()
     resumed = load_checkpoint(out)
