@@ -167,11 +167,16 @@ def stage_dataset(ctx: RetrainContext) -> dict:
 
 
 def stage_train(ctx: RetrainContext) -> dict:
-    from surrogate.train import epoch_bar, train_dir
+    from surrogate.train import TrainingStateMismatch, epoch_bar, train_dir
 
     bar = epoch_bar(ctx.config.max_epochs) if ctx.progress else None
     try:
-        train_dir(ctx.dataset_dir, ctx.model_dir, ctx.config, progress=bar)
+        try:
+            train_dir(ctx.dataset_dir, ctx.model_dir, ctx.config, progress=bar)
+        except TrainingStateMismatch as exc:  # e.g. the set was made again in between
+            ctx.echo(f"the interrupted training in {exc.path} belongs to another training "
+                     f"({'; '.join(exc.reasons)}): training from epoch 1")
+            train_dir(ctx.dataset_dir, ctx.model_dir, ctx.config, progress=bar, restart=True)
     finally:
         if bar is not None:
             bar.close()

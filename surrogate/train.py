@@ -232,6 +232,16 @@ def _read_state(path: Path) -> dict:
     return state
 
 
+class TrainingStateMismatch(InputError):
+    """A stored training state belongs to other settings or other rows (``reasons``)."""
+
+    def __init__(self, path: Path, reasons: list[str]) -> None:
+        self.path, self.reasons = path, reasons
+        super().__init__(f"training state {str(path)!r} belongs to another training ("
+                         + "; ".join(reasons) + "); delete it (or pass --restart) to train "
+                         "from the start, or give the settings it was made with")
+
+
 def _check_state_key(path: Path, state: dict, key: dict) -> None:
     got = state["key"]
     if got == key:
@@ -244,9 +254,7 @@ def _check_state_key(path: Path, state: dict, key: dict) -> None:
         why.append("other training or validation rows")
     if got["torch"] != key["torch"]:
         why.append(f"torch {got['torch']} there, {key['torch']} now")
-    raise InputError(f"training state {str(path)!r} belongs to another training ("
-                     + "; ".join(why) + "); delete it (or pass --restart) to train from the "
-                     "start, or give the settings it was made with")
+    raise TrainingStateMismatch(path, why)
 
 
 def _write_state(path: Path, state: dict) -> None:

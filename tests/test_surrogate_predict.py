@@ -25,7 +25,7 @@ from surrogate.cli import main
 from surrogate.dataset import dataset_hash, design, generate, load_dataset, read_manifest
 from surrogate.model import save_checkpoint
 from surrogate.toy import ToyRunner
-from surrogate.train import TrainConfig, train_dir, training_state_path
+from surrogate.train import TrainConfig, train, train_dir, training_state_path
 
 torch.set_num_threads(1)
 REPO = Path(__file__).resolve().parents[1]
@@ -363,6 +363,24 @@ def test_retrain_stages_resume_and_register(tmp_path, monkeypatch):
     assert calls == ["example-site"]
     assert load_model("example-site").meta["train_config"]["loss"] == "mse"
     assert json.loads((work / "retrain.json").read_text())["train_config"]["loss"] == "mse"
+    # an interrupted training of other rows (the set made again in between) is not
+    # resumed: the training starts from epoch 1
+    for stage in ("train", "evaluate", "register"):
+        (work / "stages" / f"{stage}.done").unlink()
+    odd = load_dataset(work / "dataset").iloc[:40]
+    odd.attrs = {}
+
+    def stop(epoch, val_loss):
+        raise RuntimeError("stopped")
+
+    with pytest.raises(RuntimeError):
+        train(odd, other, state_file=state, progress=stop)
+    assert state.is_file()
+    log = []
+    rt.retrain(SITE, **(kw | {"config": other, "echo": log.append}))
+    assert any("belongs to another training (other training or validation rows): "
+               "training from epoch 1" in s for s in log), log
+    assert "runs" not in load_model("example-site").meta["history"] and not state.exists()
     # a finished run, resumed, trains nothing while its training set is unchanged ...
     log = []
     rt.retrain(SITE, **(kw | {"config": other, "echo": log.append}))
