@@ -127,15 +127,16 @@ def cmd_train(args) -> int:
 
     config = _train_config(args)
     state = training_state_path(args.out)
-    done = None if args.restart else state_epoch(state)
-    if done is not None:
+
+    def resuming(done: int) -> None:   # once the state's settings and rows are checked
         print(f"resuming the training from the end of epoch {done} ({state}; --restart to "
               "start from epoch 1)", file=sys.stderr)
+
     bar = None if args.quiet else epoch_bar(config.max_epochs)
     try:
         out = train_dir(args.data, args.out, config, weights_format=args.weights_format,
                         progress=bar, column_weights_from=args.column_weights_from,
-                        restart=args.restart)
+                        restart=args.restart, on_resume=resuming)
     except KeyboardInterrupt:
         if bar is not None:
             bar.close()

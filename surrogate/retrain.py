@@ -170,9 +170,14 @@ def stage_train(ctx: RetrainContext) -> dict:
     from surrogate.train import TrainingStateMismatch, epoch_bar, train_dir
 
     bar = epoch_bar(ctx.config.max_epochs) if ctx.progress else None
+
+    def resuming(done: int) -> None:
+        ctx.echo(f"resuming the training from the end of epoch {done}")
+
     try:
         try:
-            train_dir(ctx.dataset_dir, ctx.model_dir, ctx.config, progress=bar)
+            train_dir(ctx.dataset_dir, ctx.model_dir, ctx.config, progress=bar,
+                      on_resume=resuming)
         except TrainingStateMismatch as exc:  # e.g. the set was made again in between
             ctx.echo(f"the interrupted training in {exc.path} belongs to another training "
                      f"({'; '.join(exc.reasons)}): training from epoch 1")

@@ -106,15 +106,16 @@ def _log_bounds(bounds) -> tuple[np.ndarray, np.ndarray]:
 def fit(x_train: np.ndarray, y_train: np.ndarray, x_val: np.ndarray, y_val: np.ndarray,
         config: TrainConfig, bounds=domain.BOUNDS,
         progress: Callable[[int, float], None] | None = None, *,
-        state_file: str | Path | None = None, state_every_s: float = 60.0
-        ) -> tuple[Ensemble, dict]:
+        state_file: str | Path | None = None, state_every_s: float = 60.0,
+        on_resume: Callable[[int], None] | None = None) -> tuple[Ensemble, dict]:
     """Train an ensemble on raw features ``x`` (n, N_FEATURES) and ln outputs ``y`` (n, 184).
 
     Early stopping looks at ``(x_val, y_val)`` only. Returns (model in eval mode, history).
 
     ``state_file``: where the loop's state is kept (module docstring); an existing one of
     the same configuration and rows is resumed from, one of another is refused. The caller
-    deletes it once the model is saved.
+    deletes it once the model is saved. ``on_resume(epoch)`` is called when a state has
+    been accepted, with the last epoch it finished (not for a refused one).
     """
     if len(x_train) < 2 or len(x_val) < 1:
         raise InputError(f"training needs >= 2 training and >= 1 validation scenarios; got "
@@ -126,7 +127,8 @@ def fit(x_train: np.ndarray, y_train: np.ndarray, x_val: np.ndarray, y_val: np.n
     torch.use_deterministic_algorithms(True)
     try:
         return _fit(x_train, y_train, x_val, y_val, config, bounds, progress,
-                    None if state_file is None else Path(state_file), state_every_s)
+                    None if state_file is None else Path(state_file), state_every_s,
+                    on_resume)
     finally:
         torch.set_num_threads(old_threads)
         torch.use_deterministic_algorithms(old_det)
@@ -271,7 +273,7 @@ def _write_state(path: Path, state: dict) -> None:
 
 
 def _fit(x_train, y_train, x_val, y_val, config, bounds, progress, state_file=None,
-         state_every_s=60.0):
+         state_every_s=60.0, on_resume=None):
     torch.manual_seed(config.seed)
     gen = torch.Generator().manual_seed(config.seed)
     model = Ensemble(config.model_config)
@@ -321,6 +323,8 @@ def _fit(x_train, y_train, x_val, y_val, config, bounds, progress, state_file=No
         if stopped_by == "max_seconds" and (config.max_seconds is None
                                             or seconds_before < config.max_seconds):
             stopped_by = None   # stopped by a wall-time cap that is now raised: go on
+        if on_resume is not None:
+            on_resume(epoch)
     segments.append([epoch + 1, torch.get_num_threads()])
     t0 = time.perf_counter()
 
@@ -398,13 +402,13 @@ def _fit(x_train, y_train, x_val, y_val, config, bounds, progress, state_file=No
 
 
 def train(df, config: TrainConfig | None = None, *, progress=None,
-          state_file: str | Path | None = None, state_every_s: float = 60.0
-          ) -> tuple[SurrogateModel, dict]:
+          state_file: str | Path | None = None, state_every_s: float = 60.0,
+          on_resume: Callable[[int], None] | None = None) -> tuple[SurrogateModel, dict]:
     """Train on a training table (:func:`surrogate.dataset.load_dataset`); return the model
     and its metadata (test metrics included, computed once after training).
 
-    ``state_file``, ``state_every_s``: keep (and resume from) the training loop's state
-    there (:func:`fit`)."""
+    ``state_file``, ``state_every_s``, ``on_resume``: keep (and resume from) the training
+    loop's state there (:func:`fit`)."""
     config = config or TrainConfig()
     manifest = df.attrs.get("manifest", {})
     bounds = domain.bounds_from_json(manifest["design"]["bounds"]) if manifest else \
@@ -417,7 +421,8 @@ def train(df, config: TrainConfig | None = None, *, progress=None,
     parts = split_frame(df, config)
     tr, va, te = parts["train"], parts["val"], parts["test"]
     ens, history = fit(x[tr], logy[tr], x[va], logy[va], config, bounds, progress,
-                       state_file=state_file, state_every_s=state_every_s)
+                       state_file=state_file, state_every_s=state_every_s,
+                       on_resume=on_resume)
     meta = {
         "soil": manifest.get("soil", "ducarne2017"),
         "vehicle": manifest.get("vehicle", domain.DEFAULT_VEHICLE),
@@ -541,12 +546,14 @@ def epoch_bar(max_epochs: int) -> Callable[[int, float], None]:
 
 def train_dir(data: str | Path, out: str | Path, config: TrainConfig | None = None, *,
               progress=None, weights_format: str = "auto",
-              column_weights_from: str | Path | None = None, restart: bool = False) -> Path:
+              column_weights_from: str | Path | None = None, restart: bool = False,
+              on_resume: Callable[[int], None] | None = None) -> Path:
     """``surrogate train``: load the set in ``data``, train, write the checkpoint to ``out``.
 
     The training resumes from :func:`training_state_path` of ``out`` when a state of the
     same configuration and rows is there (``restart``: delete it and start from epoch 1);
-    the state is deleted once the checkpoint is written.
+    the state is deleted once the checkpoint is written. ``on_resume(epoch)``: called when
+    a state is accepted (:func:`fit`).
 
     ``column_weights_from``: a model directory (or registered soil id) whose validation
     errors give the loss's weights per output (:func:`validation_column_weights`)."""
@@ -561,7 +568,8 @@ def train_dir(data: str | Path, out: str | Path, config: TrainConfig | None = No
                                                     config)
         source["model"] = str(column_weights_from)
         config = replace(config, column_weights=weights)
-    model, meta = train(df, config, progress=progress, state_file=state_file)
+    model, meta = train(df, config, progress=progress, state_file=state_file,
+                        on_resume=on_resume)
     meta = copy.deepcopy(meta)
     meta["dataset"]["path"] = str(Path(data))
     if source is not None:

@@ -288,7 +288,9 @@ def test_cli_train_interrupted_then_resumed(tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(st, "epoch_bar", stopping_bar)
     assert main(flags) == 130   # another settings' state is refused, --restart drops it
     assert main([*flags[:-1], "6"]) == 2
-    assert "belongs to another training (patience 5 there, 6 now)" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "belongs to another training (patience 5 there, 6 now)" in err
+    assert "resuming" not in err   # announced only once the state is accepted
     monkeypatch.setattr(st, "epoch_bar", real_bar)
     assert main([*flags[:-1], "6", "--restart", "--quiet"]) == 0
     assert "runs" not in json.loads((m / "meta.json").read_text())["history"]
@@ -343,6 +345,7 @@ def test_retrain_stages_resume_and_register(tmp_path, monkeypatch):
     assert m.soil == "example-site"
     assert m.meta["dataset"]["green_hash"] is not None
     assert [r["from_epoch"] for r in m.meta["history"]["runs"]] == [1, 3]  # went on
+    assert "resuming the training from the end of epoch 2" in log
     assert not state.exists()
     s = Scenario.from_dict(SEED_CASE | {"soil": "example-site"})
     assert m.predict([s])[0].source == "surrogate"
@@ -380,6 +383,7 @@ def test_retrain_stages_resume_and_register(tmp_path, monkeypatch):
     rt.retrain(SITE, **(kw | {"config": other, "echo": log.append}))
     assert any("belongs to another training (other training or validation rows): "
                "training from epoch 1" in s for s in log), log
+    assert not any("resuming" in s for s in log), log   # a refused state is not announced
     assert "runs" not in load_model("example-site").meta["history"] and not state.exists()
     # a finished run, resumed, trains nothing while its training set is unchanged ...
     log = []
