@@ -240,8 +240,16 @@ def save_checkpoint(model: Ensemble, out_dir: str | Path, meta: dict, *,
 
 def replace_dir(src: Path, dst: Path) -> None:
     """Move directory ``src`` to ``dst``, replacing an existing ``dst`` with two renames
-    (``dst`` never holds a half-written mix of old and new files)."""
+    (``dst`` never holds a half-written mix of old and new files).
+
+    The moved tree is made readable by everyone first (directories 0755, files 0644): a
+    ``mkdtemp`` directory and safetensors' weights file are private to their owner, and a
+    model or Green's functions are for every user of the install (the app's, say)."""
     src, dst = Path(src), Path(dst)
+    for root, dirs, files in os.walk(src):
+        os.chmod(root, 0o755)
+        for f in files:
+            os.chmod(os.path.join(root, f), 0o644)
     old = None
     if dst.exists():
         old = Path(tempfile.mkdtemp(dir=dst.parent, prefix=f".{dst.name}.old-"))

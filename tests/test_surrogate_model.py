@@ -494,6 +494,9 @@ def test_checkpoint_round_trip_identical_predictions(trained, tmp_path, fmt):
     out = save_checkpoint(model.ensemble, tmp_path / "m", meta, weights_format=fmt)
     names = sorted(p.name for p in out.iterdir())
     assert names == sorted([META_FILE, SAFETENSORS_FILE if fmt == "safetensors" else TORCH_FILE])
+    # readable by every user of the install (mkdtemp and safetensors make private files)
+    assert [oct(p.stat().st_mode & 0o777) for p in (out, *sorted(out.iterdir()))] == \
+        ["0o755", "0o644", "0o644"]
     loaded = load_model(out)
     s, c, _ = arrays(df)
     a = model.predict_arrays(s, c)
