@@ -246,7 +246,7 @@ def replace_dir(src: Path, dst: Path) -> None:
     ``mkdtemp`` directory and safetensors' weights file are private to their owner, and a
     model or Green's functions are for every user of the install (the app's, say)."""
     src, dst = Path(src), Path(dst)
-    for root, dirs, files in os.walk(src):
+    for root, _dirs, files in os.walk(src):
         os.chmod(root, 0o755)
         for f in files:
             os.chmod(os.path.join(root, f), 0o644)
