@@ -14,7 +14,8 @@ train, validation and test splits, the worst per-column median and the worst per
     l1       the mean absolute ln error (the default since): its minimiser is the median,
              the statistic of the accuracy target
     l1-wide  l1 with 4 x 256
-    l1-deep  l1 with 5 x 128
+    l1-deep  l1 with 5 x 128 (the registered ensemble's members)
+    l1-wide5 l1 with 5 x 256
     curve    l1 on 1/8, 1/4 and 1/2 of the training rows (validation and test unchanged),
              with l1 on all of them: the data-scaling exponent
 
@@ -44,6 +45,7 @@ RUNS = {
     "l1": {"loss": "l1"},
     "l1-wide": {"loss": "l1", "hidden": (256, 256, 256, 256)},
     "l1-deep": {"loss": "l1", "hidden": (128, 128, 128, 128, 128)},
+    "l1-wide5": {"loss": "l1", "hidden": (256, 256, 256, 256, 256)},
 }
 CURVE_FRACTIONS = (0.125, 0.25, 0.5)
 
@@ -67,6 +69,7 @@ def main() -> None:
     p.add_argument("--runs", default="mse,l1,l1-wide,l1-deep,curve",
                    help=f"comma-separated, of {', '.join([*RUNS, 'curve'])}")
     p.add_argument("--epochs", type=int, default=300)
+    p.add_argument("--threads", type=int, default=1, help="torch threads (1)")
     p.add_argument("--out", default=None, help="write the figures as JSON here")
     args = p.parse_args()
     runs = args.runs.split(",")
@@ -79,7 +82,7 @@ def main() -> None:
     shape_idx, cont, y = arrays(df)
     x, logy = domain.features(shape_idx, cont), np.log(y)
     base = TrainConfig(hidden=(128, 128, 128, 128), n_members=1, max_epochs=args.epochs,
-                       patience=args.epochs)
+                       patience=args.epochs, threads=args.threads)
     parts = split_frame(df, base)
     jobs = [(name, RUNS[name], 1.0) for name in runs if name in RUNS]
     if "curve" in runs:
@@ -106,7 +109,8 @@ def main() -> None:
               f"{100 * row['test_worst_p95']:8.1f}% {row['seconds']:6.0f}", flush=True)
     curve = sorted((r["n_train"], r["test"]) for r in results
                    if r["loss"] == "l1" and r["hidden"] == list(base.hidden))
-    doc = {"data": args.data, "epochs": args.epochs, "runs": results}
+    doc = {"data": args.data, "epochs": args.epochs, "threads": args.threads,
+           "runs": results}
     if len(curve) >= 2:
         n, e = np.array(curve, dtype=float).T
         slope = float(np.polyfit(np.log(n), np.log(e), 1)[0])

@@ -43,7 +43,7 @@ import os
 import re
 import time
 from collections.abc import Callable
-from dataclasses import replace
+from dataclasses import dataclass, field, replace
 from datetime import UTC, datetime
 from pathlib import Path
 
@@ -272,6 +272,82 @@ def _write_state(path: Path, state: dict) -> None:
         raise
 
 
+@dataclass
+class _Loop:
+    """The training loop's bookkeeping besides the torch objects (what a state restores)."""
+    best: np.ndarray                  # (members,) best validation loss so far
+    best_epoch: np.ndarray            # (members,) the epoch it was reached at
+    best_params: list                 # each parameter's best weights, member by member
+    history: dict = field(default_factory=lambda: {"train_loss": [], "val_loss": []})
+    epoch: int = 0                    # the last finished epoch
+    stopped_by: str | None = None
+    seconds_before: float = 0.0       # training time of the earlier runs of a resumed training
+    segments: list = field(default_factory=list)   # [first epoch, threads] of each run
+
+
+def _snapshot(key: dict, loop: _Loop, model, opt, sched, gen, seconds: float) -> dict:
+    """The loop's state at the end of epoch ``loop.epoch`` (copies, so training may go on)."""
+    return {"format": STATE_FORMAT, "format_version": STATE_FORMAT_VERSION, "key": key,
+            "epoch": loop.epoch, "stopped_by": loop.stopped_by, "seconds": seconds,
+            "segments": [list(x) for x in loop.segments],
+            "model": copy.deepcopy(model.state_dict()),
+            "optimizer": copy.deepcopy(opt.state_dict()),
+            "scheduler": copy.deepcopy(sched.state_dict()),
+            "generator": gen.get_state(),
+            "best": torch.as_tensor(loop.best.copy()),
+            "best_epoch": torch.as_tensor(loop.best_epoch),
+            "best_params": [t.clone() for t in loop.best_params],
+            "history": {k: list(v) for k, v in loop.history.items()}}
+
+
+def _restore(state: dict, model, opt, sched, gen, config: TrainConfig) -> _Loop:
+    """Load a checked state into the torch objects; return its bookkeeping."""
+    model.load_state_dict(state["model"])
+    opt.load_state_dict(state["optimizer"])
+    sched.load_state_dict(state["scheduler"])
+    gen.set_state(state["generator"])
+    loop = _Loop(best=state["best"].numpy().astype(np.float64),
+                 best_epoch=state["best_epoch"].numpy().astype(int),
+                 best_params=[t.clone() for t in state["best_params"]],
+                 history={k: list(v) for k, v in state["history"].items()},
+                 epoch=int(state["epoch"]), stopped_by=state["stopped_by"],
+                 seconds_before=float(state["seconds"]), segments=list(state["segments"]))
+    if loop.stopped_by == "max_seconds" and (config.max_seconds is None
+                                             or loop.seconds_before < config.max_seconds):
+        loop.stopped_by = None   # stopped by a wall-time cap that is now raised: go on
+    return loop
+
+
+def _train_epoch(model, opt, sched, loss_of, xt, yt, gen, m: int, bs: int) -> float:
+    """One pass over the training rows, each member its own shuffle; the mean loss."""
+    model.train()
+    n = len(xt)
+    steps = math.ceil(n / bs)
+    perm = torch.stack([torch.randperm(n, generator=gen) for _ in range(m)])  # (m, n)
+    total = 0.0
+    for s in range(steps):
+        idx = perm[:, s * bs:(s + 1) * bs]          # (m, b): each member its own rows
+        loss = loss_of(model(xt[idx]), yt[idx]).sum()
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        sched.step()
+        total += float(loss.detach()) / m
+    model.eval()
+    return total / steps
+
+
+def _keep_best(loop: _Loop, model, vl: np.ndarray) -> None:
+    """Each member whose validation loss ``vl`` is its best so far keeps these weights."""
+    better = vl < loop.best
+    if better.any():
+        with torch.no_grad():
+            for bp, p in zip(loop.best_params, model.parameters(), strict=True):
+                bp[better] = p[better]
+        loop.best[better] = vl[better]
+        loop.best_epoch[better] = loop.epoch
+
+
 def _fit(x_train, y_train, x_val, y_val, config, bounds, progress, state_file=None,
          state_every_s=60.0, on_resume=None):
     torch.manual_seed(config.seed)
@@ -285,9 +361,7 @@ def _fit(x_train, y_train, x_val, y_val, config, bounds, progress, state_file=No
     xv = torch.as_tensor(x_val, dtype=torch.float32)
     yv = torch.as_tensor((y_val - y_mean) / y_std, dtype=torch.float32)
     m = config.n_members
-    n = len(xt)
-    bs = min(config.batch_size, n)
-    steps = math.ceil(n / bs)
+    bs = min(config.batch_size, len(xt))
     if config.column_weights is not None and len(config.column_weights) != y_train.shape[1]:
         raise InputError(f"column_weights has {len(config.column_weights)} entries; the "
                          f"training set has {y_train.shape[1]} outputs")
@@ -297,107 +371,64 @@ def _fit(x_train, y_train, x_val, y_val, config, bounds, progress, state_file=No
         else torch.as_tensor(config.column_weights, dtype=torch.float32))
     opt = torch.optim.Adam(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(
-        opt, T_max=config.max_epochs * steps, eta_min=config.lr * config.lr_final_factor)
-    best = np.full(m, np.inf)
-    best_epoch = np.zeros(m, dtype=int)
-    best_params = [p.detach().clone() for p in model.parameters()]
-    history = {"train_loss": [], "val_loss": []}
-    epoch = 0
-    stopped_by = None
-    seconds_before = 0.0          # training time of the earlier runs of a resumed training
-    segments = []                 # (first epoch, threads) of each run
+        opt, T_max=config.max_epochs * math.ceil(len(xt) / bs),
+        eta_min=config.lr * config.lr_final_factor)
+    loop = _Loop(best=np.full(m, np.inf), best_epoch=np.zeros(m, dtype=int),
+                 best_params=[p.detach().clone() for p in model.parameters()])
     key = _state_key(x_train, y_train, x_val, y_val, config) if state_file else None
     if state_file is not None and state_file.is_file():
         state = _read_state(state_file)
         _check_state_key(state_file, state, key)
-        model.load_state_dict(state["model"])
-        opt.load_state_dict(state["optimizer"])
-        sched.load_state_dict(state["scheduler"])
-        gen.set_state(state["generator"])
-        best = state["best"].numpy().astype(np.float64)
-        best_epoch = state["best_epoch"].numpy().astype(int)
-        best_params = [t.clone() for t in state["best_params"]]
-        history = {k: list(v) for k, v in state["history"].items()}
-        epoch, stopped_by = int(state["epoch"]), state["stopped_by"]
-        seconds_before, segments = float(state["seconds"]), list(state["segments"])
-        if stopped_by == "max_seconds" and (config.max_seconds is None
-                                            or seconds_before < config.max_seconds):
-            stopped_by = None   # stopped by a wall-time cap that is now raised: go on
+        loop = _restore(state, model, opt, sched, gen, config)
         if on_resume is not None:
-            on_resume(epoch)
-    segments.append([epoch + 1, torch.get_num_threads()])
+            on_resume(loop.epoch)
+    loop.segments.append([loop.epoch + 1, torch.get_num_threads()])
     t0 = time.perf_counter()
 
+    def seconds() -> float:
+        return loop.seconds_before + time.perf_counter() - t0
+
     def snapshot() -> dict:
-        """The loop's state at the end of epoch ``epoch`` (copies, so training may go on)."""
-        return {"format": STATE_FORMAT, "format_version": STATE_FORMAT_VERSION, "key": key,
-                "epoch": epoch, "stopped_by": stopped_by,
-                "seconds": seconds_before + time.perf_counter() - t0,
-                "segments": [list(x) for x in segments],
-                "model": copy.deepcopy(model.state_dict()),
-                "optimizer": copy.deepcopy(opt.state_dict()),
-                "scheduler": copy.deepcopy(sched.state_dict()),
-                "generator": gen.get_state(),
-                "best": torch.as_tensor(best.copy()), "best_epoch": torch.as_tensor(best_epoch),
-                "best_params": [t.clone() for t in best_params],
-                "history": {k: list(v) for k, v in history.items()}}
+        return _snapshot(key, loop, model, opt, sched, gen, seconds())
 
     last = snapshot() if state_file is not None else None
     written = time.perf_counter()
     try:
-        while stopped_by is None and epoch < config.max_epochs:
-            epoch += 1
-            model.train()
-            perm = torch.stack([torch.randperm(n, generator=gen) for _ in range(m)])  # (m, n)
-            total = 0.0
-            for s in range(steps):
-                idx = perm[:, s * bs:(s + 1) * bs]          # (m, b): each member its own rows
-                pred = model(xt[idx])
-                loss = loss_of(pred, yt[idx]).sum()
-                opt.zero_grad(set_to_none=True)
-                loss.backward()
-                opt.step()
-                sched.step()
-                total += float(loss.detach()) / m
-            model.eval()
+        while loop.stopped_by is None and loop.epoch < config.max_epochs:
+            loop.epoch += 1
+            train_loss = _train_epoch(model, opt, sched, loss_of, xt, yt, gen, m, bs)
             with torch.no_grad():
                 vl = loss_of(model(xv), yv).numpy()
-            better = vl < best
-            if better.any():
-                with torch.no_grad():
-                    for bp, p in zip(best_params, model.parameters(), strict=True):
-                        bp[better] = p[better]
-                best[better] = vl[better]
-                best_epoch[better] = epoch
-            history["train_loss"].append(total / steps)
-            history["val_loss"].append(float(vl.mean()))
-            if np.all(epoch - best_epoch >= config.patience):
-                stopped_by = "patience"
-            elif (config.max_seconds is not None
-                  and seconds_before + time.perf_counter() - t0 > config.max_seconds):
-                stopped_by = "max_seconds"
-            elif epoch == config.max_epochs:
-                stopped_by = "max_epochs"
+            _keep_best(loop, model, vl)
+            loop.history["train_loss"].append(train_loss)
+            loop.history["val_loss"].append(float(vl.mean()))
+            if np.all(loop.epoch - loop.best_epoch >= config.patience):
+                loop.stopped_by = "patience"
+            elif config.max_seconds is not None and seconds() > config.max_seconds:
+                loop.stopped_by = "max_seconds"
+            elif loop.epoch == config.max_epochs:
+                loop.stopped_by = "max_epochs"
             if state_file is not None:
                 last = snapshot()
-                if stopped_by is not None or time.perf_counter() - written >= state_every_s:
+                if loop.stopped_by is not None or time.perf_counter() - written >= state_every_s:
                     _write_state(state_file, last)
                     written = time.perf_counter()
             if progress is not None:
-                progress(epoch, float(vl.mean()))
+                progress(loop.epoch, float(vl.mean()))
     except BaseException:  # Ctrl-C, SIGTERM or a failure: keep the last finished epoch
         if last is not None and last["epoch"] > 0:
             _write_state(state_file, last)
         raise
     with torch.no_grad():
-        for bp, p in zip(best_params, model.parameters(), strict=True):
+        for bp, p in zip(loop.best_params, model.parameters(), strict=True):
             p.copy_(bp)
     model.eval()
-    history.update({"epochs": epoch, "stopped_by": stopped_by or "max_epochs",
-                    "best_epoch": best_epoch.tolist(), "best_val_loss": best.tolist(),
-                    "seconds": seconds_before + time.perf_counter() - t0})
-    if len(segments) > 1:   # a resumed training: when each run began, on how many threads
-        history["runs"] = [{"from_epoch": int(a), "threads": int(b)} for a, b in segments]
+    history = loop.history | {
+        "epochs": loop.epoch, "stopped_by": loop.stopped_by or "max_epochs",
+        "best_epoch": loop.best_epoch.tolist(), "best_val_loss": loop.best.tolist(),
+        "seconds": seconds()}
+    if len(loop.segments) > 1:   # a resumed training: when each run began, on how many threads
+        history["runs"] = [{"from_epoch": int(a), "threads": int(b)} for a, b in loop.segments]
     return model, history
 
 
