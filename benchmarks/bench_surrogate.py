@@ -1,14 +1,16 @@
 """Benchmark: surrogate prediction, one scenario and batched (DESIGN.md section 7).
 
 Run: python benchmarks/bench_surrogate.py [--model SOIL_ID_OR_DIR] [--repeat N] [--batch N]
-                                         [--threads T]
+                                         [--threads T] [--hidden 256,256,256,256]
 
 Prints the median wall time of ``model.predict([scenario])`` (all 23 distances, PPV and
 KB_F,max, x/y/z/max, domain check and uncertainty, Result objects built) and the
 throughput of ``model.predict(list of N scenarios)`` and of the array path
 ``model.predict_arrays`` (no Result objects). Targets: <= 1 ms for one scenario,
 >= 20,000 scenarios/s batched. Without a registered model it times an untrained ensemble
-of the default architecture (the cost does not depend on the weights).
+of the default architecture (the cost does not depend on the weights); ``--hidden`` (and
+``--members``) time an untrained ensemble of another architecture, to see what a wider
+or deeper one would cost before training it.
 """
 
 from __future__ import annotations
@@ -24,20 +26,25 @@ from surrogate.config import TrainConfig
 from surrogate.dataset import design
 
 
-def get_model(spec: str | None):
+def untrained(config: TrainConfig):
     from surrogate.model import Ensemble
-    from surrogate.predict import SurrogateModel, load_model
+    from surrogate.predict import SurrogateModel
+
+    torch.manual_seed(0)
+    meta = {"soil": "ducarne2017", "bounds": domain.bounds_to_json(domain.BOUNDS),
+            "spread_threshold": 1.0}
+    return SurrogateModel(Ensemble(config.model_config), meta)
+
+
+def get_model(spec: str | None):
+    from surrogate.predict import load_model
 
     if spec is not None:
         return load_model(spec), spec
     try:
         return load_model("ducarne2017"), "ducarne2017 (registered)"
     except ValueError:
-        torch.manual_seed(0)
-        ens = Ensemble(TrainConfig().model_config)
-        meta = {"soil": "ducarne2017", "bounds": domain.bounds_to_json(domain.BOUNDS),
-                "spread_threshold": 1.0}
-        return SurrogateModel(ens, meta), "untrained ensemble, default architecture"
+        return untrained(TrainConfig()), "untrained ensemble, default architecture"
 
 
 def main() -> None:
@@ -46,10 +53,18 @@ def main() -> None:
     p.add_argument("--repeat", type=int, default=200)
     p.add_argument("--batch", type=int, default=20_000)
     p.add_argument("--threads", type=int, default=None, help="process torch threads")
+    p.add_argument("--hidden", default=None,
+                   help="time an untrained ensemble of these layer widths instead")
+    p.add_argument("--members", type=int, default=TrainConfig().n_members,
+                   help="members of the --hidden ensemble")
     args = p.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
-    model, what = get_model(args.model)
+    if args.hidden:
+        hidden = tuple(int(w) for w in args.hidden.split(","))
+        model, what = untrained(TrainConfig(hidden=hidden, n_members=args.members)), "untrained"
+    else:
+        model, what = get_model(args.model)
     cfg = model.ensemble.config
     print(f"model: {what}; {cfg.n_members} members x hidden {list(cfg.hidden)}; "
           f"prediction threads {model.threads} (process: {torch.get_num_threads()})")
