@@ -28,15 +28,15 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
 
 from surrogate import domain
 from surrogate.config import TrainConfig
-from surrogate.dataset import arrays, load_dataset
+from surrogate.dataset import arrays, load_dataset, write_json
 from surrogate.metrics import relative_error
 from surrogate.train import fit, split_frame
 
@@ -107,19 +107,23 @@ def main() -> None:
         print(f"{name:28s} {100 * row['train']:6.2f}% {100 * row['val']:6.2f}% "
               f"{100 * row['test']:6.2f}% {100 * row['test_worst_median']:8.2f}% "
               f"{100 * row['test_worst_p95']:8.1f}% {row['seconds']:6.0f}", flush=True)
+        if args.out:   # after every run: a long sweep stopped midway keeps what it did
+            write_json(Path(args.out), doc(args, results))
     curve = sorted((r["n_train"], r["test"]) for r in results
                    if r["loss"] == "l1" and r["hidden"] == list(base.hidden))
-    doc = {"data": args.data, "epochs": args.epochs, "threads": args.threads,
-           "runs": results}
+    final = doc(args, results)
     if len(curve) >= 2:
         n, e = np.array(curve, dtype=float).T
         slope = float(np.polyfit(np.log(n), np.log(e), 1)[0])
-        doc["l1_test_median_scaling_exponent"] = slope
+        final["l1_test_median_scaling_exponent"] = slope
         print(f"l1: test median ~ N^{slope:.2f} over {int(n[0])}-{int(n[-1])} training rows")
     if args.out:
-        with open(args.out, "w") as fh:
-            json.dump(doc, fh, indent=2)
-            fh.write("\n")
+        write_json(Path(args.out), final)
+
+
+def doc(args, results: list[dict]) -> dict:
+    return {"data": args.data, "epochs": args.epochs, "threads": args.threads,
+            "runs": results}
 
 
 if __name__ == "__main__":
