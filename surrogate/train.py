@@ -295,7 +295,7 @@ def _snapshot(key: dict, loop: _Loop, model, opt, sched, gen, seconds: float) ->
             "scheduler": copy.deepcopy(sched.state_dict()),
             "generator": gen.get_state(),
             "best": torch.as_tensor(loop.best.copy()),
-            "best_epoch": torch.as_tensor(loop.best_epoch),
+            "best_epoch": torch.as_tensor(loop.best_epoch.copy()),
             "best_params": [t.clone() for t in loop.best_params],
             "history": {k: list(v) for k, v in loop.history.items()}}
 

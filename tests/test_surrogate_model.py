@@ -291,6 +291,31 @@ def test_interrupted_training_resumes_to_the_same_weights(toy_set, tmp_path):
     assert state_epoch(state) == 12
 
 
+def test_a_snapshot_of_the_loop_does_not_change_as_training_goes_on():
+    # the state written at an interrupt is the one taken at the end of the last epoch
+    from surrogate.train import _keep_best, _Loop, _snapshot
+
+    torch.manual_seed(0)
+    model = torch.nn.Linear(3, 2)
+    opt = torch.optim.Adam(model.parameters())
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=10)
+    gen = torch.Generator().manual_seed(0)
+    loop = _Loop(best=np.full(2, np.inf), best_epoch=np.zeros(2, dtype=int),
+                 best_params=[p.detach().clone() for p in model.parameters()], epoch=1)
+    snap = _snapshot({}, loop, model, opt, sched, gen, 0.0)
+    before = {k: snap[k].clone() for k in ("best", "best_epoch")}
+    with torch.no_grad():
+        model.weight.add_(1.0)
+    loop.epoch = 2
+    _keep_best(loop, model, np.array([0.5, 0.7]))   # both members improve at epoch 2
+    loop.history["val_loss"].append(0.6)
+    assert loop.best_epoch.tolist() == [2, 2]
+    assert torch.equal(snap["best"], before["best"])
+    assert torch.equal(snap["best_epoch"], before["best_epoch"])
+    assert not torch.equal(snap["model"]["weight"], model.weight.detach())
+    assert snap["history"]["val_loss"] == [] and snap["epoch"] == 1
+
+
 def test_training_state_of_another_training_or_not_a_state_is_refused(toy_set, tmp_path):
     df = load_dataset(toy_set).iloc[:120]
     cfg = TrainConfig(**{**TINY.__dict__, "max_epochs": 3, "patience": 3})
