@@ -152,8 +152,9 @@ def cmd_train(args) -> int:
     meta = json.loads((Path(out) / "meta.json").read_text())
     t = meta["metrics"]["test"]
     if t:
-        print(f"test split ({t['n_scenarios']} scenarios): worst median relative error "
-              f"{100 * t['worst_median']:.2f} %, worst p95 {100 * t['worst_p95']:.2f} %",
+        print(f"test split ({t['n_scenarios']} scenarios): median relative error "
+              f"{100 * t['overall_median']:.2f} %, worst median {100 * t['worst_median']:.2f} "
+              f"%, worst p95 {100 * t['worst_p95']:.2f} % (target 1.5 % / 5 %)",
               file=sys.stderr)
     h = meta["history"]
     print(f"wrote {out} ({h['epochs']} epochs, stopped by {h['stopped_by']}, "

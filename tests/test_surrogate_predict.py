@@ -283,6 +283,7 @@ def test_cli_train_interrupted_then_resumed(tmp_path, capsys, monkeypatch):
     err = capsys.readouterr().err
     assert f"resuming the training from the end of epoch 2 ({state}" in err
     assert "wrote" in err and not state.exists()
+    assert "scenarios): median relative error " in err and "(target 1.5 % / 5 %)" in err
     runs = json.loads((m / "meta.json").read_text())["history"]["runs"]
     assert [r["from_epoch"] for r in runs] == [1, 3]
     monkeypatch.setattr(st, "epoch_bar", stopping_bar)
