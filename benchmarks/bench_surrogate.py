@@ -22,6 +22,7 @@ from _common import median_time  # benchmarks/ sibling module
 
 from highfi.scenario import Scenario
 from surrogate import domain
+from surrogate.cli import hidden_widths
 from surrogate.config import TrainConfig
 from surrogate.dataset import design
 
@@ -53,16 +54,19 @@ def main() -> None:
     p.add_argument("--repeat", type=int, default=200)
     p.add_argument("--batch", type=int, default=20_000)
     p.add_argument("--threads", type=int, default=None, help="process torch threads")
-    p.add_argument("--hidden", default=None,
+    p.add_argument("--hidden", type=hidden_widths, default=None,
                    help="time an untrained ensemble of these layer widths instead")
-    p.add_argument("--members", type=int, default=TrainConfig().n_members,
-                   help="members of the --hidden ensemble")
+    p.add_argument("--members", type=int, default=None,
+                   help=f"members of the --hidden ensemble ({TrainConfig().n_members})")
     args = p.parse_args()
+    if args.members is not None and not args.hidden:
+        p.error("--members applies to the --hidden ensemble; give --hidden too")
     if args.threads:
         torch.set_num_threads(args.threads)
     if args.hidden:
-        hidden = tuple(int(w) for w in args.hidden.split(","))
-        model, what = untrained(TrainConfig(hidden=hidden, n_members=args.members)), "untrained"
+        cfg = TrainConfig(hidden=args.hidden,
+                          n_members=args.members or TrainConfig().n_members)
+        model, what = untrained(cfg), "untrained"
     else:
         model, what = get_model(args.model)
     cfg = model.ensemble.config

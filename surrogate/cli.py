@@ -18,7 +18,8 @@ from highfi.errors import check_range
 RUNNERS = ("highfi", "highfi-foh", "highfi-dop853", "toy")
 
 
-def _hidden(text: str) -> tuple[int, ...]:
+def hidden_widths(text: str) -> tuple[int, ...]:
+    """The argparse type of ``--hidden``: "128,128,128" -> (128, 128, 128)."""
     try:
         h = tuple(int(x) for x in text.split(","))
     except ValueError:
@@ -64,7 +65,7 @@ def _add_training(p) -> None:
     from surrogate.config import LOSSES, TrainConfig
 
     d = TrainConfig()
-    p.add_argument("--hidden", type=_hidden, default=d.hidden,
+    p.add_argument("--hidden", type=hidden_widths, default=d.hidden,
                    help=f"hidden layer widths ({','.join(map(str, d.hidden))})")
     p.add_argument("--members", type=int, default=d.n_members,
                    help=f"ensemble size ({d.n_members})")
