@@ -2,6 +2,7 @@
 
 Run: python benchmarks/bench_surrogate.py [--model SOIL_ID_OR_DIR] [--repeat N] [--batch N]
                                          [--threads T] [--hidden 256,256,256,256]
+                                         [--members M] [--features physics|modal]
 
 Prints the median wall time of ``model.predict([scenario])`` (all 23 distances, PPV and
 KB_F,max, x/y/z/max, domain check and uncertainty, Result objects built) and the
@@ -10,7 +11,8 @@ throughput of ``model.predict(list of N scenarios)`` and of the array path
 >= 20,000 scenarios/s batched. Without a registered model it times an untrained ensemble
 of the default architecture (the cost does not depend on the weights); ``--hidden`` (and
 ``--members``) time an untrained ensemble of another architecture, to see what a wider
-or deeper one would cost before training it.
+or deeper one would cost before training it, ``--features`` one of another input
+feature set (with the default widths unless ``--hidden`` is given).
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ from _common import median_time  # benchmarks/ sibling module
 from highfi.scenario import Scenario
 from surrogate import domain
 from surrogate.cli import hidden_widths
-from surrogate.config import TrainConfig
+from surrogate.config import FEATURE_SETS, TrainConfig
 from surrogate.dataset import design
 
 
@@ -58,19 +60,26 @@ def main() -> None:
                    help="time an untrained ensemble of these layer widths instead")
     p.add_argument("--members", type=int, default=None,
                    help=f"members of the --hidden ensemble ({TrainConfig().n_members})")
+    p.add_argument("--features", choices=FEATURE_SETS, default=None,
+                   help="time an untrained ensemble of this input feature set instead")
     args = p.parse_args()
     if args.members is not None and not args.hidden:
         p.error("--members applies to the --hidden ensemble; give --hidden too")
+    if args.model is not None and (args.hidden or args.features):
+        p.error("--model times a trained checkpoint; --hidden and --features an untrained "
+                "ensemble: give one or the other")
     if args.threads:
         torch.set_num_threads(args.threads)
-    if args.hidden:
-        cfg = TrainConfig(hidden=args.hidden,
-                          n_members=args.members or TrainConfig().n_members)
+    if args.hidden or args.features:
+        d = TrainConfig()
+        cfg = TrainConfig(hidden=args.hidden or d.hidden, n_members=args.members or d.n_members,
+                          features=args.features or d.features)
         model, what = untrained(cfg), "untrained"
     else:
         model, what = get_model(args.model)
     cfg = model.ensemble.config
-    print(f"model: {what}; {cfg.n_members} members x hidden {list(cfg.hidden)}; "
+    print(f"model: {what}; {cfg.n_members} members x hidden {list(cfg.hidden)}, "
+          f"features {cfg.features!r} ({cfg.n_features}); "
           f"prediction threads {model.threads} (process: {torch.get_num_threads()})")
     one = [Scenario.from_dict({"shape": "flat-top", "height_mm": 54, "length_m": 1.7,
                                "speed_kmh": 30})]

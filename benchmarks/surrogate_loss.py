@@ -16,6 +16,8 @@ train, validation and test splits, the worst per-column median and the worst per
     l1-wide  l1 with 4 x 256
     l1-deep  l1 with 5 x 128 (the registered ensemble's members)
     l1-wide5 l1 with 5 x 256
+    l1-modal, l1-deep-modal
+             l1 and l1-deep with the modal phase features as well (``--features modal``)
     curve    l1 on 1/8, 1/4 and 1/2 of the training rows (validation and test unchanged),
              with l1 on all of them: the data-scaling exponent
 
@@ -46,6 +48,8 @@ RUNS = {
     "l1-wide": {"loss": "l1", "hidden": (256, 256, 256, 256)},
     "l1-deep": {"loss": "l1", "hidden": (128, 128, 128, 128, 128)},
     "l1-wide5": {"loss": "l1", "hidden": (256, 256, 256, 256, 256)},
+    "l1-modal": {"loss": "l1", "features": "modal"},
+    "l1-deep-modal": {"loss": "l1", "hidden": (128, 128, 128, 128, 128), "features": "modal"},
 }
 CURVE_FRACTIONS = (0.125, 0.25, 0.5)
 
@@ -80,7 +84,8 @@ def main() -> None:
 
     df = load_dataset(args.data)
     shape_idx, cont, y = arrays(df)
-    x, logy = domain.features(shape_idx, cont), np.log(y)
+    logy = np.log(y)
+    xs = {}   # the feature matrix of each feature set, made when a run first needs it
     base = TrainConfig(hidden=(128, 128, 128, 128), n_members=1, max_epochs=args.epochs,
                        patience=args.epochs, threads=args.threads)
     parts = split_frame(df, base)
@@ -97,9 +102,13 @@ def main() -> None:
     for name, change, frac in jobs:
         cfg = dataclasses.replace(base, **change)
         tr = parts["train"][:int(round(frac * len(parts["train"])))]
+        if cfg.features not in xs:
+            xs[cfg.features] = domain.features(shape_idx, cont, feature_set=cfg.features)
+        x = xs[cfg.features]
         t0 = time.perf_counter()
         ens, hist = fit(x[tr], logy[tr], x[parts["val"]], logy[parts["val"]], cfg)
         row = {"run": name, "loss": cfg.loss, "hidden": list(cfg.hidden),
+               "features": cfg.features,
                "n_train": int(len(tr)), "seconds": time.perf_counter() - t0,
                "best_epoch": hist["best_epoch"][0],
                **scores(ens, x, y, {"train": tr, "val": parts["val"], "test": parts["test"]})}
@@ -110,7 +119,8 @@ def main() -> None:
         if args.out:   # after every run: a long sweep stopped midway keeps what it did
             write_json(Path(args.out), doc(args, results))
     curve = sorted((r["n_train"], r["test"]) for r in results
-                   if r["loss"] == "l1" and r["hidden"] == list(base.hidden))
+                   if r["loss"] == "l1" and r["hidden"] == list(base.hidden)
+                   and r["features"] == base.features)
     final = doc(args, results)
     if len(curve) >= 2:
         n, e = np.array(curve, dtype=float).T

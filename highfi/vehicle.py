@@ -627,3 +627,22 @@ def linearised_frequencies_hz(vehicle: Vehicle, eps: float = 1e-6) -> np.ndarray
         jac[:, j] = (rhs(0.0, y)[4:] - rhs(0.0, -y)[4:]) / (2 * eps)
     eig = np.linalg.eigvals(-jac)
     return np.sort(np.sqrt(np.abs(eig.real))) / (2 * math.pi)
+
+
+def damped_modes(vehicle: Vehicle) -> tuple[np.ndarray, np.ndarray]:
+    """Damped natural angular frequencies (rad/s, ascending) and decay rates (1/s) of the
+    linear model with both tyres in contact: the roots lambda = -decay + i omega of
+    det(lambda^2 M + lambda C + K) = 0 with omega > 0, one per degree of freedom (body
+    bounce and pitch, front and rear wheel hop for the 4-DoF truck). A free oscillation of
+    mode k goes as exp(-decay_k t) cos(omega_k t)."""
+    m, c, k, _, _ = _linear_matrices(vehicle)
+    n = len(m)
+    state = np.block([[np.zeros((n, n)), np.eye(n)],
+                      [-np.linalg.solve(m, k), -np.linalg.solve(m, c)]])
+    lam = np.linalg.eigvals(state)
+    lam = lam[lam.imag > 0]
+    if len(lam) != n:
+        raise ValueError(f"vehicle {vehicle.id!r}: {n - len(lam)} of its {n} modes are "
+                         "overdamped; the modal description needs oscillating modes")
+    lam = lam[np.argsort(lam.imag)]
+    return lam.imag.copy(), -lam.real

@@ -62,7 +62,7 @@ def _add_generation(p) -> None:
 
 
 def _add_training(p) -> None:
-    from surrogate.config import LOSSES, TrainConfig
+    from surrogate.config import FEATURE_SETS, LOSSES, TrainConfig
 
     d = TrainConfig()
     p.add_argument("--hidden", type=hidden_widths, default=d.hidden,
@@ -76,6 +76,9 @@ def _add_training(p) -> None:
     p.add_argument("--loss", choices=LOSSES, default=d.loss,
                    help=f"training loss on the ln indicators ({d.loss}: mean absolute error, "
                    "aims at the median; mse: mean squared standardised error)")
+    p.add_argument("--features", choices=FEATURE_SETS, default=d.features,
+                   help=f"input features ({d.features}; modal: with the modal phase features "
+                   "of the truck, for sets of some 50,000 scenarios or more)")
     p.add_argument("--batch-size", type=int, default=d.batch_size,
                    help=f"minibatch size ({d.batch_size})")
     p.add_argument("--lr", type=float, default=d.lr, help=f"Adam learning rate ({d.lr:g})")
@@ -98,7 +101,7 @@ def _train_config(args):
     check_range("--threads", args.threads, 1, 256, "threads")
     return TrainConfig(hidden=args.hidden, n_members=args.members, max_epochs=args.epochs,
                        patience=args.patience, batch_size=args.batch_size, lr=args.lr,
-                       loss=args.loss,
+                       loss=args.loss, features=args.features,
                        seed=args.train_seed, threads=args.threads,
                        max_seconds=None if args.max_minutes is None else 60 * check_range(
                            "--max-minutes", args.max_minutes, 0, 1e6, "min", lo_open=True))

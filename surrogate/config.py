@@ -8,6 +8,8 @@ from dataclasses import asdict, dataclass
 from highfi.errors import InputError, check_range
 
 LOSSES = ("l1", "mse")
+# the input feature sets (surrogate.domain.FEATURE_SETS has their widths)
+FEATURE_SETS = ("physics", "modal")
 
 
 @dataclass(frozen=True)
@@ -36,6 +38,10 @@ class TrainConfig:
     interval_level: float = 0.95      # the calibrated interval (split conformal, validation)
     max_seconds: float | None = None  # wall-time cap (a safety net: a run stopped by it is
     #                                   not reproducible; history records "stopped_by")
+    features: str = "physics"         # input features (surrogate.domain.features):
+    #                                   "physics", or "modal": the same and the modal
+    #                                   phase features (they pay from some 50,000 training
+    #                                   rows on; on 2,795 they only over-fit)
     column_weights: tuple[float, ...] | None = None  # per output, multiply its |ln error|
     #                                   in the loss (normalised to mean 1); None: all 1.
     #                                   See surrogate.train.validation_column_weights
@@ -45,6 +51,9 @@ class TrainConfig:
         if self.loss not in LOSSES:
             raise InputError(f"loss = {self.loss!r} is not known; allowed values: "
                              f"{', '.join(LOSSES)}")
+        if self.features not in FEATURE_SETS:
+            raise InputError(f"features = {self.features!r} is not known; allowed values: "
+                             f"{', '.join(FEATURE_SETS)}")
         check_range("val_fraction", self.val_fraction, 0.0, 0.5, "(-)", lo_open=True)
         check_range("test_fraction", self.test_fraction, 0.0, 0.5, "(-)")
         check_range("batch_size", self.batch_size, 1, 1e6, "rows")
@@ -65,9 +74,11 @@ class TrainConfig:
             object.__setattr__(self, "column_weights", tuple(v / mean for v in w))
 
     def to_json(self) -> dict:
-        """The hyperparameters as stored in meta.json (``column_weights`` only when set, so
-        that older records compare equal)."""
+        """The hyperparameters as stored in meta.json (``column_weights`` only when set and
+        ``features`` only when not "physics", so that older records compare equal)."""
         out = asdict(self) | {"hidden": list(self.hidden)}
+        if self.features == "physics":
+            del out["features"]
         if self.column_weights is None:
             del out["column_weights"]
         else:
@@ -80,4 +91,4 @@ class TrainConfig:
         from surrogate.model import ModelConfig
 
         return ModelConfig(hidden=self.hidden, n_members=self.n_members,
-                           activation=self.activation)
+                           activation=self.activation, features=self.features)

@@ -24,7 +24,8 @@ import numpy as np
 from highfi.errors import InputError
 from highfi.road import Hump
 from highfi.scenario import COMPONENTS, DISTANCES_M, Scenario
-from highfi.vehicle import PRESETS
+from highfi.vehicle import PRESETS, TYRE_FACTOR_RANGE, damped_modes
+from surrogate import config
 
 SHAPES = ("flat-top", "half-sine", "watts")
 # (name of the Scenario attribute in SI, lower, upper, unit, document key, document factor)
@@ -240,11 +241,95 @@ def _physics_raw(shape_idx: np.ndarray, cont: np.ndarray) -> np.ndarray:
     return np.log(out).astype(np.float64)
 
 
-N_FEATURES = N_BASE_FEATURES + N_PHYSICS
+N_FEATURES = N_BASE_FEATURES + N_PHYSICS   # the "physics" feature set
 PHYSICS_FEATURE_NAMES = (
     "ln:peak_tyre_force_front/static", "ln:peak_tyre_force_rear/static",
     *(f"ln:ground_force_{a:g}-{b:g}Hz"
       for a, b in zip(_BANDS_HZ[:-1], _BANDS_HZ[1:], strict=True)))
+
+
+# -------------------------------------------------------------- modal phase features
+# Where a wheel meets a kink of the profile (the hump's start and end, and a flat-top's
+# ramp ends), the truck's modes ring; how the ringing of one kink meets that of the next
+# decides the peak force and so the PPV. For a lag tau between two kinks (of one wheel,
+# or of the front wheel and the rear one) and a mode of damped angular frequency w and
+# decay rate s, the ringing left by the first kink is exp(-s tau) (cos w tau, sin w tau).
+# The wheel-hop frequencies move from 8 to 25 Hz with the tyre factor, so a fixed set of
+# frequencies cannot stand in for them: the modes are those of the linear 4-DoF truck
+# (highfi.vehicle.damped_modes) at each scenario's tyre factor, interpolated in ln(tyre
+# factor) over a table that spans every tyre factor a Scenario admits. An MLP of the
+# plain inputs fits these oscillations poorly (its error on its own training rows was as
+# large as on the test rows, whatever its width: docs/surrogate.md).
+_MODE_LN_TF = np.linspace(*np.log(TYRE_FACTOR_RANGE), 129)
+
+
+def _mode_table(vehicle) -> np.ndarray:
+    """(129, 2, N_MODES): damped angular frequency (rad/s) and decay rate (1/s) of each mode
+    over the tyre factors exp(_MODE_LN_TF)."""
+    return np.array([damped_modes(vehicle.with_tyre_factor(float(f)))
+                     for f in np.exp(_MODE_LN_TF)])
+
+
+_MODE_TABLE = _mode_table(PRESETS[DEFAULT_VEHICLE])
+_MODE_PER_LN_TF = (len(_MODE_LN_TF) - 1) / (_MODE_LN_TF[-1] - _MODE_LN_TF[0])
+N_MODES = _MODE_TABLE.shape[2]
+# the lags between the kinks met by the two wheels, in metres of road (divided by v):
+# the flat-top's ramp a = c L and plateau L - 2a, L - a, L, the wheelbase b, and b
+# combined with a, L - a and L (for the other shapes a is a fixed fraction of L too);
+# each is |alpha L + beta|
+LAG_NAMES = ("a", "L-2a", "L-a", "L", "b", "|b-a|", "b+a", "|b-(L-a)|", "b+L-a", "|b-L|",
+             "b+L")
+_C = (1 - _PLATEAU) / 2
+_LAG_ALPHA = np.array([_C, 1 - 2 * _C, 1 - _C, 1, 0, -_C, _C, -(1 - _C), 1 - _C, -1, 1])
+_LAG_BETA = np.array([0, 0, 0, 0, *[_WHEELBASE_M] * 7])
+N_MODAL = 2 * N_MODES * len(LAG_NAMES)
+
+
+def _lags_m(length: np.ndarray) -> np.ndarray:
+    """The :data:`LAG_NAMES` distances (n, 11) in m for hump lengths ``length`` (n,)."""
+    return np.abs(length[:, None] * _LAG_ALPHA + _LAG_BETA)
+
+
+def _modes_at(ln_tf: np.ndarray) -> np.ndarray:
+    """(n, 2, N_MODES) of :data:`_MODE_TABLE` linearly interpolated at ``ln_tf`` (n,) (the
+    grid is uniform: one index and weight per row for all the columns)."""
+    u = (ln_tf - _MODE_LN_TF[0]) * _MODE_PER_LN_TF
+    # (truncation, then the clamp: the floor within the table; np.clip costs 3 times this)
+    j = np.minimum(np.maximum(u.astype(np.int64), 0), len(_MODE_LN_TF) - 2)
+    f = (u - j)[:, None, None]
+    return _MODE_TABLE[j] * (1 - f) + _MODE_TABLE[j + 1] * f
+
+
+def modal_features(cont: np.ndarray) -> np.ndarray:
+    """(n, N_MODAL): exp(-s_k tau_j) cos(w_k tau_j), then the same with sin, for the modes k
+    at the row's tyre factor and the lags tau_j = :func:`_lags_m` / speed; in [-1, 1].
+    The oscillating part in float32 (2.5 times faster than float64; the phase is at most
+    about 700 rad, so off by < 1e-4 rad, where exp(-s tau) has long made it moot)."""
+    cont = np.atleast_2d(np.asarray(cont, dtype=float))
+    modes = _modes_at(np.log(cont[:, 3])).astype(np.float32)        # (n, 2, modes)
+    tau = (_lags_m(cont[:, 1]) / cont[:, 2:3]).astype(np.float32)   # (n, lags) s
+    phase = modes[:, 0, :, None] * tau[:, None, :]                  # (n, modes, lags)
+    amp = np.exp(-modes[:, 1, :, None] * tau[:, None, :])
+    out = np.empty((len(cont), 2, N_MODES, len(LAG_NAMES)), dtype=np.float32)
+    np.multiply(amp, np.cos(phase), out=out[:, 0])
+    np.multiply(amp, np.sin(phase), out=out[:, 1])
+    return out.reshape(len(cont), N_MODAL)
+
+
+# The feature sets a model can be trained on (its meta.json records which):
+#   "physics"  one-hot shape, ln inputs, the physics features (format version 2 models)
+#   "modal"    the same, then the modal phase features
+FEATURE_SETS = {"physics": N_FEATURES, "modal": N_FEATURES + N_MODAL}
+assert tuple(FEATURE_SETS) == config.FEATURE_SETS
+
+
+def n_features(feature_set: str) -> int:
+    """The number of raw features of ``feature_set`` (:data:`FEATURE_SETS`)."""
+    try:
+        return FEATURE_SETS[feature_set]
+    except (KeyError, TypeError):
+        raise InputError(f"features = {feature_set!r} is not known; allowed values: "
+                         f"{', '.join(FEATURE_SETS)}") from None
 
 
 def scenario_inputs(scenarios) -> tuple[np.ndarray, np.ndarray]:
@@ -295,20 +380,26 @@ def describe_outside(cont_row: np.ndarray, bounds: dict[str, tuple[float, float]
     return out
 
 
-def features(shape_idx: np.ndarray, cont: np.ndarray, dtype=np.float64) -> np.ndarray:
-    """Raw model features (n, N_FEATURES) of type ``dtype``: one-hot shape, the natural log
-    of the four continuous inputs (SI), then the :data:`N_PHYSICS` physics features (see
-    :func:`physics_features`), already mapped to about [-1, 1] over the training domain.
-    The model scales the first seven to [-1, 1] with buffers of its own (the physics
-    columns get the identity scaling there). Computed in float64 and rounded once, so
-    float32 features equal float64 ones cast to float32."""
+def features(shape_idx: np.ndarray, cont: np.ndarray, dtype=np.float64,
+             feature_set: str = "physics") -> np.ndarray:
+    """Raw model features (n, n_features(feature_set)) of type ``dtype``: one-hot shape, the
+    natural log of the four continuous inputs (SI), then the :data:`N_PHYSICS` physics
+    features (see :func:`physics_features`), already mapped to about [-1, 1] over the
+    training domain, and for ``feature_set="modal"`` the :data:`N_MODAL` modal phase
+    features (:func:`modal_features`, in [-1, 1]). The model scales the first seven to
+    [-1, 1] with buffers of its own (the other columns get the identity scaling there).
+    Computed in float64 and rounded once, so float32 features equal float64 ones cast to
+    float32."""
+    width = n_features(feature_set)
     shape_idx = np.asarray(shape_idx, dtype=np.int64)
     cont = np.atleast_2d(np.asarray(cont, dtype=float))
-    x = np.zeros((len(shape_idx), N_FEATURES), dtype=dtype)
+    x = np.zeros((len(shape_idx), width), dtype=dtype)
     x[np.arange(len(shape_idx)), shape_idx] = 1.0
     x[:, len(SHAPES):N_BASE_FEATURES] = np.log(cont)
     if len(shape_idx):
-        x[:, N_BASE_FEATURES:] = physics_features(shape_idx, cont)
+        x[:, N_BASE_FEATURES:N_FEATURES] = physics_features(shape_idx, cont)
+        if width > N_FEATURES:
+            x[:, N_FEATURES:] = modal_features(cont)
     return x
 
 

@@ -4,10 +4,12 @@ An ensemble of ``n_members`` independent MLPs evaluated as one batched network: 
 weights of each layer are stacked as (members, in, out) and applied with one ``baddbmm``,
 so a single scenario and 20,000 scenarios both cost one forward pass.
 
-Inputs (22 raw features, :func:`surrogate.domain.features`): one-hot shape, the logs of
-height, length, speed and tyre factor (mapped to [-1, 1] with the log bounds of the
-training domain) and 15 physics features of a linear vehicle model (linear peak tyre
-force per axle, ground-force spectrum in 13 bands; already about [-1, 1]). Outputs: the
+Inputs (:func:`surrogate.domain.features`; ``ModelConfig.features`` names the set): one-hot
+shape, the logs of height, length, speed and tyre factor (mapped to [-1, 1] with the log
+bounds of the training domain) and 15 physics features of a linear vehicle model (linear
+peak tyre force per axle, ground-force spectrum in 13 bands; already about [-1, 1]): the
+22 of the "physics" set; the "modal" set adds 88 modal phase features (the ringing of the
+truck's four modes over the lags between the profile's kinks, in [-1, 1]). Outputs: the
 184 log indicators (ln of m/s) of
 :data:`surrogate.domain.OUTPUT_COLUMNS`, standardised with the training-set mean and
 standard deviation. Both scalings are ``register_buffer``s, so they travel in the
@@ -49,7 +51,9 @@ from surrogate import domain
 from surrogate.paths import models_dir
 
 FORMAT = "humpvib-surrogate"
-FORMAT_VERSION = 2  # 2: 7 + 15 input features (physics features of domain.features)
+FORMAT_VERSION = 3  # 2: 7 + 15 input features (physics features of domain.features);
+#                    3: architecture records its feature set ("physics" or "modal")
+READ_FORMAT_VERSIONS = (2, 3)  # a version-2 checkpoint is one of the "physics" set
 META_FILE = "meta.json"
 SAFETENSORS_FILE = "model.safetensors"
 TORCH_FILE = "weights.pt"
@@ -63,14 +67,23 @@ assert ACTIVATION_FUNCTIONS.keys() == ACTIVATIONS.keys()
 class ModelConfig:
     """Architecture of the ensemble (stored in meta.json as ``architecture``)."""
 
-    n_features: int = domain.N_FEATURES  # one-hot shape (3) + 4 ln inputs + physics (15)
+    n_features: int | None = None        # None: the width of ``features``
     n_outputs: int = domain.N_OUTPUTS    # 2 indicators x 4 components x 23 distances
     hidden: tuple[int, ...] = (128, 128, 128)  # widths of the hidden layers
     n_members: int = 5                   # ensemble size (spread = uncertainty)
     activation: str = "silu"
+    features: str = "physics"            # the input feature set (domain.FEATURE_SETS):
+    #                                      "physics" one-hot shape (3) + 4 ln inputs +
+    #                                      physics (15); "modal" those + modal phases (88)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
+        width = domain.n_features(self.features)
+        if self.n_features is None:
+            object.__setattr__(self, "n_features", width)
+        elif self.n_features != width:
+            raise InputError(f"n_features = {self.n_features} does not match features = "
+                             f"{self.features!r}, which has {width} columns")
         if self.activation not in ACTIVATIONS:
             raise InputError(f"activation = {self.activation!r} is not known; allowed values: "
                              f"{', '.join(ACTIVATIONS)}")
@@ -280,9 +293,10 @@ def read_meta(ckpt_dir: str | Path) -> dict:
     fmt = meta.get("format") if isinstance(meta, dict) else None
     if fmt != FORMAT:
         raise _refuse(d, f"{META_FILE} has format = {fmt!r}; expected {FORMAT!r}")
-    if meta.get("format_version") != FORMAT_VERSION:
+    if meta.get("format_version") not in READ_FORMAT_VERSIONS:
         raise _refuse(d, f"format_version = {meta.get('format_version')!r}; this code reads "
-                         f"format_version {FORMAT_VERSION} (retrain or use a matching version)")
+                         f"format_version {' and '.join(map(str, READ_FORMAT_VERSIONS))} "
+                         "(retrain or use a matching version)")
     w = meta.get("weights")
     if (not isinstance(w, dict) or w.get("file") not in (SAFETENSORS_FILE, TORCH_FILE)
             or not isinstance(w.get("sha256"), str)):
@@ -337,12 +351,13 @@ def load_checkpoint(ckpt_dir: str | Path) -> tuple[Ensemble, dict]:
     arch = dict(meta["architecture"])
     try:
         config = ModelConfig(**{k: arch[k] for k in ("n_features", "n_outputs", "hidden",
-                                                     "n_members", "activation")})
+                                                     "n_members", "activation")},
+                             features=arch.get("features", "physics"))
     except (KeyError, TypeError, InputError) as exc:
         raise _refuse(d, f"{META_FILE}: bad architecture ({exc})") from None
-    if config.n_features != domain.N_FEATURES or config.n_outputs != domain.N_OUTPUTS:
-        raise _refuse(d, f"architecture has {config.n_features} inputs / {config.n_outputs} "
-                         f"outputs; this code uses {domain.N_FEATURES} / {domain.N_OUTPUTS}")
+    if config.n_outputs != domain.N_OUTPUTS:
+        raise _refuse(d, f"architecture has {config.n_outputs} outputs; this code uses "
+                         f"{domain.N_OUTPUTS}")
     state = _read_state(d, fname)
     model = Ensemble(config)
     expected = {k: v.shape for k, v in model.state_dict().items()}

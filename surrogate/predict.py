@@ -90,6 +90,7 @@ class SurrogateModel:
         # what predict_arrays evaluates: a copy of the weights taken now (a model is not
         # trained further once loaded; log_members reads the module itself)
         self._net = ensemble.folded()
+        self._features = ensemble.config.features
         self.meta = meta
         self.path = path
         self.soil: str = meta["soil"]
@@ -110,7 +111,8 @@ class SurrogateModel:
     # -- arrays ------------------------------------------------------------------------
     def log_members(self, shape_idx: np.ndarray, cont: np.ndarray) -> np.ndarray:
         """ln of the indicators (m/s) of every member, (members, n, 184)."""
-        x = torch.from_numpy(domain.features(shape_idx, cont).astype(np.float32))
+        x = torch.from_numpy(domain.features(shape_idx, cont, np.float32,
+                                             self.ensemble.config.features))
         with torch.inference_mode():
             return self.ensemble.log_outputs(x).numpy()
 
@@ -133,7 +135,7 @@ class SurrogateModel:
             # cache
             for a in range(0, n, CHUNK_ROWS):
                 rows = slice(a, a + CHUNK_ROWS)
-                x = domain.features(shape_idx[rows], cont[rows], dtype=np.float32)
+                x = domain.features(shape_idx[rows], cont[rows], np.float32, self._features)
                 logs = self._net(torch.from_numpy(x)).numpy()
                 # the members' mean and standard deviation, summed member by member in
                 # place (numpy: half the time of torch's mean for one scenario, and

@@ -92,11 +92,12 @@ def split_frame(df, config: TrainConfig) -> dict[str, np.ndarray]:
     return {name: np.flatnonzero(lab == k) for k, name in enumerate(("train", "val", "test"))}
 
 
-def _log_bounds(bounds) -> tuple[np.ndarray, np.ndarray]:
+def _log_bounds(bounds, n_features: int) -> tuple[np.ndarray, np.ndarray]:
     """Feature scaling of the model: the log bounds of the domain for the ln inputs; the
-    one-hot columns and the physics features (already about [-1, 1]) as they are."""
-    lo = np.zeros(domain.N_FEATURES)
-    hi = np.ones(domain.N_FEATURES)
+    one-hot columns and the physics and modal features (already about [-1, 1]) as they
+    are."""
+    lo = np.zeros(n_features)
+    hi = np.ones(n_features)
     lo[domain.N_BASE_FEATURES:], hi[domain.N_BASE_FEATURES:] = -1.0, 1.0
     for j, name in enumerate(domain.CONTINUOUS):
         lo[len(domain.SHAPES) + j], hi[len(domain.SHAPES) + j] = np.log(bounds[name])
@@ -108,7 +109,8 @@ def fit(x_train: np.ndarray, y_train: np.ndarray, x_val: np.ndarray, y_val: np.n
         progress: Callable[[int, float], None] | None = None, *,
         state_file: str | Path | None = None, state_every_s: float = 60.0,
         on_resume: Callable[[int], None] | None = None) -> tuple[Ensemble, dict]:
-    """Train an ensemble on raw features ``x`` (n, N_FEATURES) and ln outputs ``y`` (n, 184).
+    """Train an ensemble on raw features ``x`` (n, n_features(config.features)) and ln
+    outputs ``y`` (n, 184).
 
     Early stopping looks at ``(x_val, y_val)`` only. Returns (model in eval mode, history).
 
@@ -355,7 +357,10 @@ def _fit(x_train, y_train, x_val, y_val, config, bounds, progress, state_file=No
     model = Ensemble(config.model_config)
     y_mean = y_train.mean(axis=0)
     y_std = np.maximum(y_train.std(axis=0), 1e-6)
-    model.set_scalers(*_log_bounds(bounds), y_mean, y_std)
+    if x_train.shape[1] != model.config.n_features:
+        raise InputError(f"the training rows have {x_train.shape[1]} features; features = "
+                         f"{config.features!r} has {model.config.n_features}")
+    model.set_scalers(*_log_bounds(bounds, model.config.n_features), y_mean, y_std)
     xt = torch.as_tensor(x_train, dtype=torch.float32)
     yt = torch.as_tensor((y_train - y_mean) / y_std, dtype=torch.float32)
     xv = torch.as_tensor(x_val, dtype=torch.float32)
@@ -447,7 +452,7 @@ def train(df, config: TrainConfig | None = None, *, progress=None,
     shape_idx, cont, y = arrays(df)
     if len(df) < 10:
         raise InputError(f"dataset has {len(df)} finished scenarios; at least 10 are needed")
-    x = domain.features(shape_idx, cont)
+    x = domain.features(shape_idx, cont, feature_set=config.features)
     logy = np.log(y)
     parts = split_frame(df, config)
     tr, va, te = parts["train"], parts["val"], parts["test"]

@@ -17,6 +17,7 @@ import torch
 from highfi.errors import InputError
 from highfi.road import Hump
 from highfi.scenario import Scenario
+from highfi.vehicle import VOLVO_FL6, damped_modes
 from surrogate import domain, load_model
 from surrogate.dataset import arrays, generate, load_dataset
 from surrogate.evaluate import _scaled, fit_baselines
@@ -26,6 +27,7 @@ from surrogate.model import (
     META_FILE,
     SAFETENSORS_FILE,
     TORCH_FILE,
+    ModelConfig,
     load_checkpoint,
     save_checkpoint,
 )
@@ -122,6 +124,46 @@ def test_physics_features_against_a_complex_reference():
         # float32 against complex128: 2e-5 in ln at most on these 60 (the opposite phase
         # sign of the rear axle is off by 0.96)
         np.testing.assert_allclose(got[i], np.log([*peaks, *bands]), rtol=0, atol=2e-4)
+
+
+def test_modal_features_against_the_modes_of_each_tyre_factor():
+    """exp(-s tau) cos(w tau) and sin, written out with the modes of each row's own tyre
+    factor (not the interpolated table) and the lags between the kinks by hand."""
+    rng = np.random.default_rng(5)
+    n = 40
+    lo = np.array([domain.BOUNDS[k][0] for k in domain.CONTINUOUS])
+    hi = np.array([domain.BOUNDS[k][1] for k in domain.CONTINUOUS])
+    cont = lo + (hi - lo) * rng.random((n, 4))
+    got = domain.modal_features(cont)
+    assert got.shape == (n, domain.N_MODAL) == (n, 2 * 4 * len(domain.LAG_NAMES))
+    for i, (_, length, v, tf) in enumerate(cont):
+        w, s = damped_modes(VOLVO_FL6.with_tyre_factor(tf))
+        a, b = (1 - 1.3 / 1.7) / 2 * length, VOLVO_FL6.wheelbase_m
+        tau = np.array([a, length - 2 * a, length - a, length, b, abs(b - a), b + a,
+                        abs(b - length + a), b + length - a, abs(b - length), b + length]) / v
+        amp = np.exp(-np.outer(s, tau))
+        ref = np.concatenate([(amp * np.cos(np.outer(w, tau))).ravel(),
+                              (amp * np.sin(np.outer(w, tau))).ravel()])
+        # the modes are interpolated in ln(tyre factor) over 129 points: 2e-4 at most here
+        np.testing.assert_allclose(got[i], ref, rtol=0, atol=5e-4)
+    # the feature set: the physics set first, then these; float32 = float64 rounded once
+    shape = np.arange(n) % len(domain.SHAPES)
+    x = domain.features(shape, cont, feature_set="modal")
+    assert x.shape == (n, domain.n_features("modal")) == (n, domain.N_FEATURES + domain.N_MODAL)
+    np.testing.assert_array_equal(x[:, :domain.N_FEATURES], domain.features(shape, cont))
+    np.testing.assert_array_equal(x[:, domain.N_FEATURES:], got)
+    assert np.all(np.abs(x[:, domain.N_FEATURES:]) <= 1)
+    np.testing.assert_array_equal(domain.features(shape, cont, np.float32, "modal"),
+                                  x.astype(np.float32))
+    with pytest.raises(InputError, match="features = 'fourier' is not known.*physics, modal"):
+        domain.features(shape, cont, feature_set="fourier")
+    with pytest.raises(InputError, match="n_features = 22 does not match features = 'modal'"):
+        ModelConfig(n_features=22, features="modal")
+    with pytest.raises(InputError, match="features = 'fourier' is not known"):
+        TrainConfig(features="fourier")
+    # the records of models without the modal features stay as they were
+    assert "features" not in TrainConfig().to_json()
+    assert TrainConfig(features="modal").to_json()["features"] == "modal"
 
 
 def test_folded_ensemble_equals_the_module():
@@ -539,6 +581,37 @@ def test_checkpoint_round_trip_identical_predictions(trained, tmp_path, fmt):
         assert "y_mean" in state and "x_lo" in state  # scalers are buffers
 
 
+def test_a_modal_model_round_trips_and_a_version_2_checkpoint_still_loads(toy_set, trained,
+                                                                          tmp_path):
+    df = load_dataset(toy_set)
+    modal = TrainConfig(hidden=(16, 16), n_members=2, max_epochs=5, patience=5,
+                        batch_size=32, features="modal")
+    model, meta = train(df, modal)
+    assert model.ensemble.config.n_features == domain.N_FEATURES + domain.N_MODAL
+    out = save_checkpoint(model.ensemble, tmp_path / "modal", meta, weights_format="torch")
+    arch = json.loads((out / META_FILE).read_text())["architecture"]
+    assert arch["features"] == "modal" and arch["n_features"] == 110
+    s, c, _ = arrays(df)
+    loaded = load_model(out)
+    assert loaded.ensemble.config.features == "modal"
+    a, b = model.predict_arrays(s, c), loaded.predict_arrays(s, c)
+    assert np.array_equal(a.value_m_s, b.value_m_s)
+    # batched prediction and log_members see the same features
+    np.testing.assert_allclose(np.log(a.value_m_s),
+                               loaded.log_members(s, c).mean(axis=0), rtol=0, atol=2e-5)
+    # a checkpoint written before feature sets were recorded (format version 2): "physics"
+    _, physics, physics_meta = trained
+    old = save_checkpoint(physics.ensemble, tmp_path / "v2", physics_meta,
+                          weights_format="torch")
+    m = json.loads((old / META_FILE).read_text())
+    del m["architecture"]["features"]
+    (old / META_FILE).write_text(json.dumps(m | {"format_version": 2}))
+    v2 = load_model(old)
+    assert v2.ensemble.config.features == "physics"
+    assert np.array_equal(v2.predict_arrays(s, c).value_m_s,
+                          physics.predict_arrays(s, c).value_m_s)
+
+
 def test_train_dir_and_load_by_soil_id(toy_set, tmp_path, monkeypatch):
     small = load_dataset(toy_set)  # noqa: F841 - the set exists
     out = train_dir(toy_set, tmp_path / "models" / "ducarne2017", TINY)
@@ -608,7 +681,7 @@ def test_refuses_truncated_and_foreign_files(checkpoint, tmp_path):
     _fix_hash(checkpoint)
     load_model(checkpoint)  # intact again
     m = json.loads((checkpoint / META_FILE).read_text())
-    for other in (FORMAT_VERSION - 1, FORMAT_VERSION + 1):  # older (7 features) and newer
+    for other in (1, FORMAT_VERSION + 1):  # older (7 features) and newer
         (checkpoint / META_FILE).write_text(json.dumps(m | {"format_version": other}))
         with pytest.raises(InputError, match=f"format_version = {other}"):
             load_model(checkpoint)

@@ -13,6 +13,7 @@ from highfi.vehicle import (
     CITY_BUS,
     VOLVO_FL6,
     G,
+    damped_modes,
     get_vehicle,
     linearised_frequencies_hz,
     mechanical_energy_j,
@@ -62,6 +63,37 @@ def test_natural_frequencies_match_hand_built_eigenproblem():
     np.testing.assert_allclose(linearised_frequencies_hz(v), expected, rtol=1e-6)
     # body modes near 1.4-1.8 Hz, axle hop near 11-12 Hz: typical of a truck
     assert 1.0 < expected[0] < 2.0 and 10.0 < expected[2] < 13.0
+
+
+def test_damped_modes_are_the_roots_of_the_hand_built_characteristic_equation():
+    """lambda = -decay + i omega of each mode makes lambda^2 M + lambda C + K singular, with
+    M, K and C (the dampers where the springs are, no tyre damping) written out by hand;
+    without damping the modes are those of the undamped eigenproblem and do not decay."""
+    a, b = 3.0, 2.0
+    csf, csr = 10_050.0, 16_000.0
+    m, k = hand_built_m_k()
+    c = np.array([
+        [csf + csr, a * csf - b * csr, -csf, -csr],
+        [a * csf - b * csr, a * a * csf + b * b * csr, -a * csf, b * csr],
+        [-csf, -a * csf, csf, 0.0],
+        [-csr, b * csr, 0.0, csr],
+    ])
+    omega, decay = damped_modes(VOLVO_FL6)
+    assert omega.shape == decay.shape == (4,) and np.all(np.diff(omega) > 0)
+    assert np.all(decay > 0)
+    for w, s in zip(omega, decay, strict=True):
+        lam = -s + 1j * w
+        sv = np.linalg.svd(lam**2 * m + lam * c + k, compute_uv=False)
+        assert sv[-1] / sv[0] < 1e-12
+    # a damping ratio of 0.1-0.2 for body and wheel hop: a damped truck, not an overdamped one
+    zeta = decay / np.hypot(omega, decay)
+    assert np.all((0.05 < zeta) & (zeta < 0.3))
+    w0, s0 = damped_modes(VOLVO_FL6.without_damping())
+    np.testing.assert_allclose(w0, np.sqrt(eigh(k, m, eigvals_only=True)), rtol=1e-10)
+    np.testing.assert_allclose(s0, 0.0, atol=1e-9 * w0.max())
+    # a stiffer tyre raises the wheel hop (about as the square root), hardly the body modes
+    w5, _ = damped_modes(VOLVO_FL6.with_tyre_factor(5.0))
+    assert w5[2] > 1.9 * omega[2] and w5[0] < 1.1 * omega[0]
 
 
 def test_free_vibration_frequency_in_time_domain():
