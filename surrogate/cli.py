@@ -78,7 +78,7 @@ def _add_training(p) -> None:
                    "aims at the median; mse: mean squared standardised error)")
     p.add_argument("--features", choices=FEATURE_SETS, default=d.features,
                    help=f"input features ({d.features}; modal: with the modal phase features "
-                   "of the truck, for sets of some 50,000 scenarios or more)")
+                   "of the truck, which paid on 131,072 scenarios and over-fitted on 4,000)")
     p.add_argument("--batch-size", type=int, default=d.batch_size,
                    help=f"minibatch size ({d.batch_size})")
     p.add_argument("--lr", type=float, default=d.lr, help=f"Adam learning rate ({d.lr:g})")

@@ -40,8 +40,8 @@ class TrainConfig:
     #                                   not reproducible; history records "stopped_by")
     features: str = "physics"         # input features (surrogate.domain.features):
     #                                   "physics", or "modal": the same and the modal
-    #                                   phase features (they pay from some 50,000 training
-    #                                   rows on; on 2,795 they only over-fit)
+    #                                   phase features (they paid on 91,677 training rows;
+    #                                   on 2,795 they only over-fitted; docs/surrogate.md)
     column_weights: tuple[float, ...] | None = None  # per output, multiply its |ln error|
     #                                   in the loss (normalised to mean 1); None: all 1.
     #                                   See surrogate.train.validation_column_weights
