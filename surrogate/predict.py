@@ -90,7 +90,6 @@ class SurrogateModel:
         # what predict_arrays evaluates: a copy of the weights taken now (a model is not
         # trained further once loaded; log_members reads the module itself)
         self._net = ensemble.folded()
-        self._features = ensemble.config.features
         self.meta = meta
         self.path = path
         self.soil: str = meta["soil"]
@@ -104,6 +103,11 @@ class SurrogateModel:
         if self.interval_factor is None:
             self.interval_level = None
 
+    @property
+    def features(self) -> str:
+        """The input feature set the ensemble was trained on (domain.FEATURE_SETS)."""
+        return self.ensemble.config.features
+
     def __repr__(self) -> str:
         return (f"SurrogateModel(soil={self.soil!r}, members={self.ensemble.config.n_members},"
                 f" path={str(self.path) if self.path else None!r})")
@@ -111,8 +115,7 @@ class SurrogateModel:
     # -- arrays ------------------------------------------------------------------------
     def log_members(self, shape_idx: np.ndarray, cont: np.ndarray) -> np.ndarray:
         """ln of the indicators (m/s) of every member, (members, n, 184)."""
-        x = torch.from_numpy(domain.features(shape_idx, cont, np.float32,
-                                             self.ensemble.config.features))
+        x = torch.from_numpy(domain.features(shape_idx, cont, np.float32, self.features))
         with torch.inference_mode():
             return self.ensemble.log_outputs(x).numpy()
 
@@ -135,7 +138,7 @@ class SurrogateModel:
             # cache
             for a in range(0, n, CHUNK_ROWS):
                 rows = slice(a, a + CHUNK_ROWS)
-                x = domain.features(shape_idx[rows], cont[rows], np.float32, self._features)
+                x = domain.features(shape_idx[rows], cont[rows], np.float32, self.features)
                 logs = self._net(torch.from_numpy(x)).numpy()
                 # the members' mean and standard deviation, summed member by member in
                 # place (numpy: half the time of torch's mean for one scenario, and

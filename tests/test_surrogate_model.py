@@ -32,7 +32,7 @@ from surrogate.model import (
     save_checkpoint,
 )
 from surrogate.toy import ToyRunner
-from surrogate.train import TrainConfig, split_frame, split_of, train, train_dir
+from surrogate.train import TrainConfig, fit, split_frame, split_of, train, train_dir
 
 torch.set_num_threads(1)
 
@@ -587,13 +587,18 @@ def test_a_modal_model_round_trips_and_a_version_2_checkpoint_still_loads(toy_se
     modal = TrainConfig(hidden=(16, 16), n_members=2, max_epochs=5, patience=5,
                         batch_size=32, features="modal")
     model, meta = train(df, modal)
+    assert model.features == "modal"
     assert model.ensemble.config.n_features == domain.N_FEATURES + domain.N_MODAL
+    s, c, y = arrays(df)
+    x = domain.features(s, c)   # the "physics" columns only: refused, not trained on
+    with pytest.raises(InputError, match="training rows have 22 features; features = "
+                                         "'modal' has 110"):
+        fit(x[:20], np.log(y[:20]), x[20:30], np.log(y[20:30]), modal)
     out = save_checkpoint(model.ensemble, tmp_path / "modal", meta, weights_format="torch")
     arch = json.loads((out / META_FILE).read_text())["architecture"]
     assert arch["features"] == "modal" and arch["n_features"] == 110
-    s, c, _ = arrays(df)
     loaded = load_model(out)
-    assert loaded.ensemble.config.features == "modal"
+    assert loaded.features == "modal"
     a, b = model.predict_arrays(s, c), loaded.predict_arrays(s, c)
     assert np.array_equal(a.value_m_s, b.value_m_s)
     # batched prediction and log_members see the same features
