@@ -7,7 +7,9 @@ Run: python benchmarks/bench_surrogate.py [--model SOIL_ID_OR_DIR] [--repeat N] 
 Prints the median wall time of ``model.predict([scenario])`` (all 23 distances, PPV and
 KB_F,max, x/y/z/max, domain check and uncertainty, Result objects built) and the
 throughput of ``model.predict(list of N scenarios)`` and of the array path
-``model.predict_arrays`` (no Result objects). Targets: <= 1 ms for one scenario,
+``model.predict_arrays`` (no Result objects). For one scenario it also alternates, call by
+call, the default pass (the network in numpy up to ``surrogate.predict.NUMPY_ROWS`` rows)
+with the network in torch, and prints their ratio. Targets: <= 1 ms for one scenario,
 >= 20,000 scenarios/s batched. Without a registered model it times an untrained ensemble
 of the default architecture (the cost does not depend on the weights); ``--hidden`` (and
 ``--members``) time an untrained ensemble of another architecture, to see what a wider
@@ -18,6 +20,8 @@ feature set (with the default widths unless ``--hidden`` is given).
 from __future__ import annotations
 
 import argparse
+import statistics
+import time
 
 import torch
 from _common import median_time  # benchmarks/ sibling module
@@ -48,6 +52,25 @@ def get_model(spec: str | None):
         return load_model("ducarne2017"), "ducarne2017 (registered)"
     except ValueError:
         return untrained(TrainConfig()), "untrained ensemble, default architecture"
+
+
+def alternated(model, scenarios, repeat: int) -> tuple[float, float]:
+    """Median times (s) of ``model.predict(scenarios)`` with the default NUMPY_ROWS and with
+    NUMPY_ROWS = 0 (every pass in torch), alternated call by call."""
+    import surrogate.predict as predict_module
+
+    default = predict_module.NUMPY_ROWS
+    times: dict[int, list[float]] = {default: [], 0: []}
+    try:
+        for _ in range(repeat + 1):
+            for rows in times:
+                predict_module.NUMPY_ROWS = rows
+                t0 = time.perf_counter()
+                model.predict(scenarios)
+                times[rows].append(time.perf_counter() - t0)
+    finally:
+        predict_module.NUMPY_ROWS = default
+    return statistics.median(times[default][1:]), statistics.median(times[0][1:])
 
 
 def main() -> None:
@@ -85,6 +108,11 @@ def main() -> None:
                                "speed_kmh": 30})]
     t1 = median_time(lambda: model.predict(one), args.repeat)
     print(f"single scenario, predict([s]):       {1e3 * t1:8.3f} ms   (target <= 1 ms)")
+    # the same call with the network in torch (as for more than NUMPY_ROWS rows), the two
+    # alternated call by call: their ratio holds on a noisy host, the times alone do not
+    t_np, t_torch = alternated(model, one, args.repeat)
+    print(f"  alternated: network in numpy {1e3 * t_np:.3f} ms, in torch "
+          f"{1e3 * t_torch:.3f} ms (ratio {t_np / t_torch:.2f})")
     many = design(args.batch, seed=1)
     shape_idx, cont = domain.scenario_inputs(many)
     reps = max(3, args.repeat // 40)

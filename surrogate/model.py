@@ -30,6 +30,7 @@ weights file before reading a byte of it as tensors; nothing a user hands in is 
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import math
@@ -37,12 +38,12 @@ import os
 import shutil
 import tempfile
 import zipfile
-from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
+from scipy import special
 from torch import nn
 from torch.nn import functional
 
@@ -61,6 +62,20 @@ ACTIVATIONS = {"silu": nn.SiLU, "gelu": nn.GELU, "tanh": nn.Tanh}
 # the same functions for the prediction path (Ensemble.folded)
 ACTIVATION_FUNCTIONS = {"silu": functional.silu, "gelu": functional.gelu, "tanh": torch.tanh}
 assert ACTIVATION_FUNCTIONS.keys() == ACTIVATIONS.keys()
+
+
+def _silu_np(z: np.ndarray) -> np.ndarray:
+    return np.multiply(z, special.expit(z), out=z)
+
+
+def _gelu_np(z: np.ndarray) -> np.ndarray:   # torch's default (exact, erf) GELU
+    return z * (np.float32(0.5) * (1 + special.erf(z * np.float32(1 / np.sqrt(2)))))
+
+
+# and in numpy, for a few rows (FoldedEnsemble.forward_numpy); in place where they can be
+NUMPY_ACTIVATIONS = {"silu": _silu_np, "gelu": _gelu_np,
+                     "tanh": lambda z: np.tanh(z, out=z)}
+assert NUMPY_ACTIVATIONS.keys() == ACTIVATIONS.keys()
 
 
 @dataclass(frozen=True)
@@ -159,7 +174,7 @@ class Ensemble(nn.Module):
         bs[-1] = bs[-1] * std + mean
         return FoldedEnsemble(tuple(w.float().contiguous() for w in ws),
                               tuple(b.float().contiguous() for b in bs),
-                              ACTIVATION_FUNCTIONS[self.config.activation])
+                              self.config.activation)
 
 
 @dataclass(frozen=True)
@@ -167,18 +182,38 @@ class FoldedEnsemble:
     """An :class:`Ensemble` reduced to its layers for prediction (:meth:`Ensemble.folded`):
     raw features (n, n_features) -> ln of the indicators in m/s (members, n, n_outputs).
     One ``baddbmm`` per layer and the activation between them, without the module
-    machinery (which costs more than the arithmetic for one scenario)."""
+    machinery (which costs more than the arithmetic for one scenario); or the same in
+    numpy (:meth:`forward_numpy`), for a few rows."""
 
     weights: tuple[torch.Tensor, ...]   # (members, in, out) per layer
     biases: tuple[torch.Tensor, ...]    # (members, 1, out) per layer
-    activation: Callable[[torch.Tensor], torch.Tensor]
+    activation: str                     # a key of ACTIVATION_FUNCTIONS
 
     def __call__(self, x: torch.Tensor) -> torch.Tensor:
         h = x.unsqueeze(0).expand(len(self.weights[0]), -1, -1)
-        act = self.activation
+        act = ACTIVATION_FUNCTIONS[self.activation]
         for w, b in zip(self.weights[:-1], self.biases[:-1], strict=True):
             h = act(torch.baddbmm(b, h, w))
         return torch.baddbmm(self.biases[-1], h, self.weights[-1])
+
+    def forward_numpy(self, x: np.ndarray) -> np.ndarray:
+        """:meth:`__call__` in numpy float32 (views of the same weights), equal to float32
+        rounding (the sums run in another order). For a few rows it is faster: no torch
+        dispatch, no thread-pool hand-over (one scenario: 0.25 against 0.3-0.4 ms)."""
+        h = np.asarray(x, dtype=np.float32)[None]
+        act = NUMPY_ACTIVATIONS[self.activation]
+        ws, bs = self._numpy_layers
+        for w, b in zip(ws[:-1], bs[:-1], strict=True):
+            z = np.matmul(h, w)
+            z += b
+            h = act(z)
+        z = np.matmul(h, ws[-1])
+        z += bs[-1]
+        return z
+
+    @functools.cached_property
+    def _numpy_layers(self) -> tuple[tuple[np.ndarray, ...], tuple[np.ndarray, ...]]:
+        return (tuple(w.numpy() for w in self.weights), tuple(b.numpy() for b in self.biases))
 
 
 # ----------------------------------------------------------------------- checkpoints

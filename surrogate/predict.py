@@ -35,6 +35,8 @@ from surrogate.model import Ensemble, load_checkpoint, resolve_model_path
 
 N_D = len(domain.DISTANCES)
 CHUNK_ROWS = 1024  # rows per forward pass in batched prediction
+NUMPY_ROWS = 4     # up to this many rows, the network's pass in numpy (FoldedEnsemble.
+#                    forward_numpy: faster than torch for up to 4 rows, slower from 8)
 N_C = len(domain.OUT_COMPONENTS)
 
 
@@ -71,6 +73,21 @@ def interval_suffix(level: float | None) -> str:
     return "" if level is None else f"{100 * level:g}".replace(".", "_")
 
 
+def _mean_spread(logs: np.ndarray, mean: np.ndarray, spread: np.ndarray) -> None:
+    """The members' mean and standard deviation of ``logs`` (members, n, 184), written
+    to ``mean`` and ``spread`` (n, 184); ``logs`` is overwritten. Summed member by
+    member in place (numpy: half the time of torch's mean for one scenario, and
+    torch.std_mean over dim 0 is ~10x slower)."""
+    inv_members = np.float32(1 / len(logs))
+    np.add.reduce(logs, axis=0, out=mean)
+    mean *= inv_members
+    logs -= mean
+    logs *= logs
+    np.add.reduce(logs, axis=0, out=spread)
+    spread *= inv_members
+    np.sqrt(spread, out=spread)
+
+
 class SurrogateModel:
     """A loaded checkpoint: the ensemble, its metadata and the domain it is valid in.
 
@@ -80,7 +97,8 @@ class SurrogateModel:
     took 2.3 s on 2 threads against 0.6-0.8 s on 1 (1.1-1.5 s with numpy's OpenBLAS held
     to one thread): torch's OpenMP threads spin while the features' numpy work runs between
     its calls, although the network's pass alone is twice as fast on 2. None keeps
-    torch's setting.
+    torch's setting. Up to :data:`NUMPY_ROWS` rows the network runs in numpy instead
+    (no torch call at all: for one scenario 0.26 ms less, measured interleaved).
     """
 
     threads: int | None = 1
@@ -95,6 +113,7 @@ class SurrogateModel:
         self.soil: str = meta["soil"]
         self.vehicle: str = meta.get("vehicle", domain.DEFAULT_VEHICLE)
         self.bounds = domain.bounds_from_json(meta["bounds"])
+        self._box_limits = domain.box_limits(self.bounds)
         self.spread_threshold = float(meta.get("spread_threshold", np.inf))
         interval = meta.get("interval") or {}
         self.interval_level: float | None = interval.get("level")
@@ -132,28 +151,21 @@ class SurrogateModel:
                              f"values 0..{len(domain.SHAPES) - 1} ({', '.join(domain.SHAPES)})")
         mean = np.empty((n, domain.N_OUTPUTS), dtype=np.float32)
         spread = np.empty((n, domain.N_OUTPUTS), dtype=np.float32)
-        inv_members = np.float32(1 / self.ensemble.config.n_members)
-        with torch.inference_mode(), _torch_threads(self.threads):
-            # blocks of rows small enough for the features and the activations to stay in
-            # cache
-            for a in range(0, n, CHUNK_ROWS):
-                rows = slice(a, a + CHUNK_ROWS)
-                x = domain.features(shape_idx[rows], cont[rows], np.float32, self.features)
-                logs = self._net(torch.from_numpy(x)).numpy()
-                # the members' mean and standard deviation, summed member by member in
-                # place (numpy: half the time of torch's mean for one scenario, and
-                # torch.std_mean over dim 0 is ~10x slower)
-                m = mean[rows]
-                np.add.reduce(logs, axis=0, out=m)
-                m *= inv_members
-                logs -= m
-                logs *= logs
-                s = spread[rows]
-                np.add.reduce(logs, axis=0, out=s)
-                s *= inv_members
-                np.sqrt(s, out=s)
+        if n <= NUMPY_ROWS:
+            x = domain.features(shape_idx, cont, np.float32, self.features)
+            _mean_spread(self._net.forward_numpy(x), mean, spread)
+        else:
+            with torch.inference_mode(), _torch_threads(self.threads):
+                # blocks of rows small enough for the features and the activations to stay
+                # in cache
+                for a in range(0, n, CHUNK_ROWS):
+                    rows = slice(a, a + CHUNK_ROWS)
+                    x = domain.features(shape_idx[rows], cont[rows], np.float32,
+                                        self.features)
+                    _mean_spread(self._net(torch.from_numpy(x)).numpy(), mean[rows],
+                                      spread[rows])
         value = np.exp(mean, dtype=np.float64)
-        in_box = domain.in_box(cont, self.bounds)
+        in_box = domain.in_box(cont, limits=self._box_limits)
         ok = in_box & (spread.max(axis=1) <= self.spread_threshold)
         if vehicle_ok is not None:
             ok &= vehicle_ok

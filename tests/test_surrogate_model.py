@@ -168,8 +168,9 @@ def test_modal_features_against_the_modes_of_each_tyre_factor():
 
 def test_folded_ensemble_equals_the_module():
     """The prediction path's ensemble (input scaling and output standardisation folded into
-    the first and last layers, no module dispatch) against the module's own forward pass,
-    for each activation, with scalers far from the identity."""
+    the first and last layers, no module dispatch), in torch and in numpy (the pass for a
+    few rows), against the module's own forward pass, for each activation, with scalers far
+    from the identity."""
     from surrogate.model import ACTIVATIONS, Ensemble, ModelConfig
 
     rng = np.random.default_rng(5)
@@ -184,9 +185,17 @@ def test_folded_ensemble_equals_the_module():
         with torch.inference_mode():
             ref = ens.log_outputs(x).numpy()
             got = ens.folded()(x).numpy()
-        assert got.shape == ref.shape == (3, 300, domain.N_OUTPUTS)
+        in_numpy = ens.folded().forward_numpy(x.numpy())
+        assert got.shape == ref.shape == in_numpy.shape == (3, 300, domain.N_OUTPUTS)
+        assert in_numpy.dtype == np.float32
         # float32 rounding of ln values of about 10-20 (one ulp ~ 1e-6)
         np.testing.assert_allclose(got, ref, rtol=0, atol=2e-5)
+        np.testing.assert_allclose(in_numpy, ref, rtol=0, atol=2e-5)
+        # and for one row (the case it is there for); the input is left as it was
+        row = x.numpy()[:1].copy()
+        np.testing.assert_allclose(ens.folded().forward_numpy(row), ref[:, :1], rtol=0,
+                                   atol=2e-5)
+        np.testing.assert_array_equal(row, x.numpy()[:1])
 
 
 def test_profile_transform_matches_quadrature():
