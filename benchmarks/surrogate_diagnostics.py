@@ -27,7 +27,10 @@ Prints, for the registered model and its training set:
    that may pull: d >= 1 where the linear model would pull; ``simulate_linear``, about
    0.2 s a scenario): median, p95 and the share of the "bad" cells (error above 5 %) in
    each bin of d, and what routing a window of d around lift-off to the full solver
-   would leave.
+   would leave;
+7. (always) the structure of the test residuals over distance: how strongly the errors
+   of neighbouring distances correlate, and how much of the error a smooth curve in
+   distance per scenario would take off.
 """
 
 from __future__ import annotations
@@ -128,6 +131,37 @@ def by_margin(model, shape_idx, cont, y, te, out: dict) -> None:
               f"p95 {100 * row['kept_worst_column_p95']:.1f} %")
 
 
+def residual_structure(pred: np.ndarray, y: np.ndarray, out: dict) -> None:
+    """Item 7: is a scenario's error shared by the distances of one indicator and component
+    (a smooth error curve, which a correction in distance would take off) or its own at
+    each distance? The correlation of the test residuals ln(pred / true) between
+    neighbouring distances, and the share of the median |residual| left after a quadratic
+    in ln(distance) is fitted to each scenario's 23 residuals."""
+    print("7. structure of the test residuals over distance (ln pred / true)")
+    r = np.log(pred / y)
+    basis = np.vander(np.log(domain.DISTANCES), 3)
+    project = basis @ np.linalg.pinv(basis)   # least squares onto the quadratic
+    out["residual_structure"] = {}
+    for ind in domain.INDICATORS:
+        for comp in domain.OUT_COMPONENTS:
+            block = r[:, domain.output_block(ind, comp)]        # (n, 23)
+            z = (block - block.mean(axis=0)) / block.std(axis=0)
+            pairs = np.mean(z[:, :-1] * z[:, 1:], axis=0)   # (22,): d and d + 1 m
+            low = int(np.argmin(pairs))
+            left = block - block @ project.T
+            row = {"neighbour_correlation": float(pairs.mean()),
+                   "neighbour_correlation_by_pair": pairs.tolist(),
+                   "median_abs": float(np.median(np.abs(block))),
+                   "median_abs_after_quadratic": float(np.median(np.abs(left)))}
+            out["residual_structure"][f"{ind}_{comp}"] = row
+            d = domain.DISTANCES
+            print(f"   {ind:7s} {comp:3s}: neighbouring distances correlate "
+                  f"{pairs.mean():4.2f} (lowest {pairs[low]:4.2f}, {d[low]:g}-{d[low + 1]:g} "
+                  f"m); median |residual| {100 * row['median_abs']:.2f} %, "
+                  f"{100 * row['median_abs_after_quadratic']:.2f} % off a quadratic in "
+                  "ln(distance)")
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--model", default="data/models/ducarne2017")
@@ -163,7 +197,7 @@ def main() -> None:
     if args.learning_curve:
         print("3. learning curve (ensemble retrained on part of the training rows)")
         rng = np.random.default_rng(0)
-        x = domain.features(shape_idx, cont)
+        x = domain.features(shape_idx, cont, feature_set=config.features)
         logy = np.log(y)
         va = parts["val"]
         out["learning_curve"] = []
@@ -224,6 +258,8 @@ def main() -> None:
               f"{100 * row['kept_p95']:.1f} %"
               + (f"; those sent would have had {100 * row['sent_median']:.2f} %"
                  if back.any() else ""))
+
+    residual_structure(pred.value_m_s, y[te], out)
 
     if args.margin:
         by_margin(model, shape_idx, cont, y, te, out)
