@@ -357,24 +357,13 @@ def scenario_inputs(scenarios) -> tuple[np.ndarray, np.ndarray]:
 _SHAPE_INDEX = {shape: i for i, shape in enumerate(SHAPES)}
 
 
-def box_limits(bounds: dict[str, tuple[float, float]] = BOUNDS, rtol: float = 1e-9
-               ) -> tuple[np.ndarray, np.ndarray]:
-    """(lowest, highest) admitted continuous inputs (4,) each for :func:`in_box`: the
-    bounds widened by a relative tolerance for unit-conversion noise such as
-    70 / 3.6 * 3.6."""
-    lo, hi = np.array([bounds[name] for name in CONTINUOUS]).T
-    return lo * (1 - rtol), hi * (1 + rtol)
-
-
 def in_box(cont: np.ndarray, bounds: dict[str, tuple[float, float]] = BOUNDS,
-           rtol: float = 1e-9, *, limits: tuple[np.ndarray, np.ndarray] | None = None
-           ) -> np.ndarray:
+           rtol: float = 1e-9) -> np.ndarray:
     """Boolean (n,): every continuous input within its bounds (with a relative tolerance
-    for unit-conversion noise such as 70 / 3.6 * 3.6); ``limits``: those of
-    :func:`box_limits`, made once (they take longer than the comparison for one row)."""
-    lo, hi = box_limits(bounds, rtol) if limits is None else limits
+    for unit-conversion noise such as 70 / 3.6 * 3.6)."""
+    lo, hi = np.array([bounds[name] for name in CONTINUOUS]).T
     cont = np.atleast_2d(cont)
-    return ((cont >= lo) & (cont <= hi)).all(axis=1)
+    return ((cont >= lo * (1 - rtol)) & (cont <= hi * (1 + rtol))).all(axis=1)
 
 
 def describe_outside(cont_row: np.ndarray, bounds: dict[str, tuple[float, float]] = BOUNDS

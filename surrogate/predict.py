@@ -98,7 +98,8 @@ class SurrogateModel:
     to one thread): torch's OpenMP threads spin while the features' numpy work runs between
     its calls, although the network's pass alone is twice as fast on 2. None keeps
     torch's setting. Up to :data:`NUMPY_ROWS` rows the network runs in numpy instead
-    (no torch call at all: for one scenario 0.26 ms less, measured interleaved).
+    (no torch call at all: one scenario takes about 0.85 of the torch path's time,
+    alternated in ``benchmarks/bench_surrogate.py``).
     """
 
     threads: int | None = 1
@@ -113,7 +114,6 @@ class SurrogateModel:
         self.soil: str = meta["soil"]
         self.vehicle: str = meta.get("vehicle", domain.DEFAULT_VEHICLE)
         self.bounds = domain.bounds_from_json(meta["bounds"])
-        self._box_limits = domain.box_limits(self.bounds)
         self.spread_threshold = float(meta.get("spread_threshold", np.inf))
         interval = meta.get("interval") or {}
         self.interval_level: float | None = interval.get("level")
@@ -163,9 +163,9 @@ class SurrogateModel:
                     x = domain.features(shape_idx[rows], cont[rows], np.float32,
                                         self.features)
                     _mean_spread(self._net(torch.from_numpy(x)).numpy(), mean[rows],
-                                      spread[rows])
+                                 spread[rows])
         value = np.exp(mean, dtype=np.float64)
-        in_box = domain.in_box(cont, limits=self._box_limits)
+        in_box = domain.in_box(cont, self.bounds)
         ok = in_box & (spread.max(axis=1) <= self.spread_threshold)
         if vehicle_ok is not None:
             ok &= vehicle_ok
