@@ -287,8 +287,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="training subsample of the Gaussian process (500)")
     p.set_defaults(func=cmd_evaluate)
 
-    p = sub.add_parser("calibrate", help="calibrated interval of a checkpoint from its "
-                       "validation split (surrogate train does this itself)")
+    p = sub.add_parser("calibrate", help="a checkpoint's held-out figures again, weights "
+                       "unchanged: spread threshold and calibrated interval from its "
+                       "validation split, test metrics from its test split (surrogate train "
+                       "does this itself)")
     p.add_argument("--model", type=Path, required=True, help="checkpoint directory")
     p.add_argument("--data", type=Path, required=True, help="its training set")
     p.add_argument("--level", type=float, default=0.95,

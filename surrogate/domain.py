@@ -70,6 +70,22 @@ def output_block(indicator: str, component: str) -> slice:
     return slice(j, j + n_d)
 
 
+def max_of_components(logs: np.ndarray) -> np.ndarray:
+    """Set the "max" columns of ``logs`` (..., 184 outputs in :data:`OUTPUT_COLUMNS` order,
+    ln values) to the largest of the x, y and z columns of the same indicator and distance,
+    in place; returns ``logs``. That is how the full solver defines the "max" component
+    (``highfi.indicators``: the largest of the three), so a prediction made this way never
+    shows a "max" below one of its components. Applied to each member before the ensemble's
+    mean and spread."""
+    for ind in INDICATORS:
+        out = logs[..., output_block(ind, "max")]     # a view: written in place
+        first, *rest = (logs[..., output_block(ind, c)] for c in COMPONENTS)
+        np.maximum(first, rest[0], out=out)
+        for block in rest[1:]:
+            np.maximum(out, block, out=out)
+    return logs
+
+
 def check_bounds(bounds: dict[str, tuple[float, float]]) -> dict[str, tuple[float, float]]:
     """Validate a bounds mapping (SI) against the physical limits of ``highfi`` and the
     validity constraints of the shapes; return it with float values."""

@@ -133,10 +133,11 @@ class SurrogateModel:
 
     # -- arrays ------------------------------------------------------------------------
     def log_members(self, shape_idx: np.ndarray, cont: np.ndarray) -> np.ndarray:
-        """ln of the indicators (m/s) of every member, (members, n, 184)."""
+        """ln of the indicators (m/s) of every member, (members, n, 184); each member's
+        "max" columns are the largest of its x, y and z (domain.max_of_components)."""
         x = torch.from_numpy(domain.features(shape_idx, cont, np.float32, self.features))
         with torch.inference_mode():
-            return self.ensemble.log_outputs(x).numpy()
+            return domain.max_of_components(self.ensemble.log_outputs(x).numpy())
 
     def predict_arrays(self, shape_idx, cont, *, vehicle_ok=None) -> Prediction:
         """Prediction for (shape index (n,), continuous SI inputs (n, 4)) as arrays."""
@@ -153,7 +154,7 @@ class SurrogateModel:
         spread = np.empty((n, domain.N_OUTPUTS), dtype=np.float32)
         if n <= NUMPY_ROWS:
             x = domain.features(shape_idx, cont, np.float32, self.features)
-            _mean_spread(self._net.forward_numpy(x), mean, spread)
+            _mean_spread(domain.max_of_components(self._net.forward_numpy(x)), mean, spread)
         else:
             with torch.inference_mode(), _torch_threads(self.threads):
                 # blocks of rows small enough for the features and the activations to stay
@@ -162,8 +163,8 @@ class SurrogateModel:
                     rows = slice(a, a + CHUNK_ROWS)
                     x = domain.features(shape_idx[rows], cont[rows], np.float32,
                                         self.features)
-                    _mean_spread(self._net(torch.from_numpy(x)).numpy(), mean[rows],
-                                 spread[rows])
+                    logs = domain.max_of_components(self._net(torch.from_numpy(x)).numpy())
+                    _mean_spread(logs, mean[rows], spread[rows])
         value = np.exp(mean, dtype=np.float64)
         in_box = domain.in_box(cont, self.bounds)
         ok = in_box & (spread.max(axis=1) <= self.spread_threshold)

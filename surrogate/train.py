@@ -479,16 +479,27 @@ def train(df, config: TrainConfig | None = None, *, progress=None,
         "versions": versions(),
         "created_utc": datetime.now(UTC).isoformat(timespec="seconds"),
     }
-    model = SurrogateModel(ens, meta | {"spread_threshold": math.inf})
-    # ensemble-spread threshold from the validation scenarios (never the test ones)
-    val_spread = model.predict_arrays(shape_idx[va], cont[va]).spread.max(axis=1)
-    threshold = float(config.spread_factor * np.quantile(val_spread, config.spread_quantile))
-    meta["spread_threshold"] = threshold
+    meta = held_out_meta(ens, meta, shape_idx, cont, y, va, te,
+                         spread_factor=config.spread_factor,
+                         spread_quantile=config.spread_quantile, level=config.interval_level)
+    return SurrogateModel(ens, meta), meta
+
+
+def held_out_meta(ens: Ensemble, meta: dict, shape_idx, cont, y, va, te, *,
+                  spread_factor: float, spread_quantile: float, level: float) -> dict:
+    """What a checkpoint's metadata says about its held-out scenarios, computed with the
+    prediction path (``SurrogateModel.predict_arrays``) on the validation rows ``va`` and
+    the test rows ``te``: the spread threshold of ``in_domain`` (``spread_factor`` x the
+    ``spread_quantile`` of the validation scenarios' largest spread), the calibrated
+    interval (validation) and the test metrics. Returns a copy of ``meta`` with them."""
+    meta = copy.deepcopy(meta)
+    val_spread = SurrogateModel(ens, meta | {"spread_threshold": math.inf}).predict_arrays(
+        shape_idx[va], cont[va]).spread.max(axis=1)
+    meta["spread_threshold"] = float(spread_factor * np.quantile(val_spread, spread_quantile))
     meta["interval"] = interval_calibration(SurrogateModel(ens, meta), shape_idx[va], cont[va],
-                                            y[va], config.interval_level)
-    model = SurrogateModel(ens, meta)
+                                            y[va], level)
     if len(te):
-        pred = model.predict_arrays(shape_idx[te], cont[te])
+        pred = SurrogateModel(ens, meta).predict_arrays(shape_idx[te], cont[te])
         summary = error_summary(y[te], pred.value_m_s)
         meta["metrics"] = {"test": {k: summary[k] for k in ("n_scenarios", "worst_median",
                                                              "worst_p95", "overall_median")}
@@ -498,7 +509,7 @@ def train(df, config: TrainConfig | None = None, *, progress=None,
                                                            pred.half_width_ln)}}
     else:
         meta["metrics"] = {"test": None}
-    return SurrogateModel(ens, meta), meta
+    return meta
 
 
 def interval_calibration(model: SurrogateModel, shape_idx, cont, y, level: float) -> dict:
@@ -521,9 +532,12 @@ def interval_calibration(model: SurrogateModel, shape_idx, cont, y, level: float
 
 def calibrate_dir(model_dir: str | Path, data: str | Path, level: float = 0.95, *,
                   echo=print) -> dict:
-    """``surrogate calibrate``: (re)compute the calibrated interval of a checkpoint from the
-    validation split of its training set (weights unchanged), its coverage on the test
-    split, and rewrite ``meta.json`` in place (atomically). Returns the new meta."""
+    """``surrogate calibrate``: recompute, with the weights unchanged and the prediction
+    path of this code, what the checkpoint's metadata says about its held-out scenarios
+    (:func:`held_out_meta`): the spread threshold and the calibrated interval from the
+    validation split of its training set, the test metrics (the interval's coverage
+    among them) from its test split; rewrite ``meta.json`` in place (atomically).
+    Returns the new meta."""
     from surrogate.predict import load_model
 
     check_range("level", level, 0.0, 1.0, "(-)", lo_open=True, hi_open=True)
@@ -536,13 +550,22 @@ def calibrate_dir(model_dir: str | Path, data: str | Path, level: float = 0.95, 
     lab = split_labels(df, meta["split"])
     va, te = np.flatnonzero(lab == 1), np.flatnonzero(lab == 2)
     shape_idx, cont, y = arrays(df)
-    meta["interval"] = interval_calibration(model, shape_idx[va], cont[va], y[va], level)
-    if len(te) and meta.get("metrics", {}).get("test"):
-        pred = SurrogateModel(model.ensemble, meta).predict_arrays(shape_idx[te], cont[te])
-        meta["metrics"]["test"]["interval"] = interval_summary(y[te], pred.value_m_s,
-                                                               pred.half_width_ln)
+    defaults = TrainConfig()
+    tc = meta.get("train_config", {})
+    old_threshold = meta.get("spread_threshold")
+    meta = held_out_meta(model.ensemble, meta, shape_idx, cont, y, va, te,
+                         spread_factor=tc.get("spread_factor", defaults.spread_factor),
+                         spread_quantile=tc.get("spread_quantile", defaults.spread_quantile),
+                         level=level)
     path = Path(model.path) / META_FILE
     write_json(path, meta)
+    test = meta["metrics"]["test"]
+    if echo is not None and old_threshold != meta["spread_threshold"]:
+        echo(f"{path}: spread threshold {old_threshold} -> {meta['spread_threshold']}")
+    if echo is not None and test:
+        echo(f"{path}: test split ({test['n_scenarios']} scenarios): worst median "
+             f"{100 * test['worst_median']:.2f} %, worst p95 {100 * test['worst_p95']:.2f} %, "
+             f"overall median {100 * test['overall_median']:.2f} %")
     if echo is not None and meta["interval"]["factor"] is None:
         echo(f"{path}: {meta['interval']['note']}; no calibrated interval stored")
     elif echo is not None:

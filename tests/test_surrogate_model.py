@@ -868,12 +868,47 @@ def test_training_calibrates_the_interval_on_validation_and_calibrate_redoes_it(
     assert load_model(ck).predict_arrays(s[te], c[te]).half_width_ln is None
     new = calibrate_dir(ck, toy_set, echo=None)
     assert new["interval"] == want
+    # the rest of what training said about the held-out rows comes back unchanged too
+    assert new["spread_threshold"] == meta["spread_threshold"]
+    assert new["metrics"] == meta["metrics"]
     assert json.loads((ck / META_FILE).read_text())["interval"] == want
     assert (ck / META_FILE).stat().st_mode & 0o777 == 0o644
     other = tmp_path / "other"
     generate(other, n=30, seed=5, runner=ToyRunner(), progress=False, jobs=1)
     with pytest.raises(InputError, match="dataset hash differs"):
         calibrate_dir(ck, other, echo=None)
+
+
+def test_max_of_components_is_the_largest_component_column_by_column():
+    rng = np.random.default_rng(3)
+    logs = rng.normal(size=(5, 7, domain.N_OUTPUTS))
+    want = logs.copy()
+    out = domain.max_of_components(logs)
+    assert out is logs   # in place
+    for ind in domain.INDICATORS:
+        for k in range(len(domain.DISTANCES)):
+            cols = [domain.OUTPUT_COLUMNS.index(f"{ind}_{c}_{int(domain.DISTANCES[k]):02d}m")
+                    for c in ("x", "y", "z", "max")]
+            np.testing.assert_array_equal(logs[..., cols[3]], want[..., cols[:3]].max(axis=-1))
+            np.testing.assert_array_equal(logs[..., cols[:3]], want[..., cols[:3]])
+
+
+def test_a_prediction_s_max_is_its_largest_component(trained):
+    """As in the full solver (highfi.indicators: "max" is the largest of x, y, z): exactly
+    in every member, in both passes of the network; the ensemble's value is their mean."""
+    df, model, _ = trained
+    s, c, _ = arrays(df)
+    blocks = {ind: [domain.output_block(ind, comp) for comp in domain.OUT_COMPONENTS]
+              for ind in domain.INDICATORS}
+    for rows in (slice(0, 1), slice(0, 40)):   # the numpy and the torch pass
+        v = model.predict_arrays(s[rows], c[rows]).value_m_s
+        members = model.log_members(s[rows], c[rows])
+        for b in blocks.values():
+            # the members' mean of their maxima: never below the largest component's mean
+            comps = np.stack([v[:, blk] for blk in b[:3]])
+            assert np.all(v[:, b[3]] >= comps.max(axis=0) * (1 - 2e-6))
+            np.testing.assert_array_equal(
+                members[..., b[3]], np.stack([members[..., blk] for blk in b[:3]]).max(axis=0))
 
 
 def test_output_block_names_its_columns():
