@@ -375,7 +375,7 @@ def _fit(x_train, y_train, x_val, y_val, config, bounds, progress, state_file=No
         None if config.column_weights is None
         else torch.as_tensor(config.column_weights, dtype=torch.float32))
     # fused: one kernel for all parameters instead of a loop over them (the same update,
-    # repeatable; 5 x 128: 0.82 of the time per step on one thread, 0.89 on two, here)
+    # repeatable; 5 x 128: 0.82-0.89 of the time per step on one or two threads, here)
     opt = torch.optim.Adam(model.parameters(), lr=config.lr, weight_decay=config.weight_decay,
                            fused=True)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(
