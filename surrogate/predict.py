@@ -1,12 +1,14 @@
 """Instant prediction: ``load_model(soil id or path).predict(list of Scenario) -> list of Result``.
 
 The ensemble's prediction is the geometric mean of its members (the mean of their log
-indicators); its spread, the standard deviation of the members' ln values, is a relative
-uncertainty (0.02 = about 2 %). ``in_domain`` is True only when the continuous inputs are
-inside the training box, the vehicle and tyre contact are the ones trained on, and the
-largest spread over all 184 outputs is below the threshold stored in the checkpoint
-(``spread_threshold``, set from the validation split at training time). Outside it the
-caller should fall back to the full solver (``highfi.run``).
+indicators; each member's "max" component is the largest of its x, y and z, as in the
+full solver: ``domain.max_of_components``); its spread, the standard deviation of the
+members' ln values, is a relative uncertainty (0.02 = about 2 %). ``in_domain`` is True
+only when the continuous inputs are inside the training box, the vehicle and tyre contact
+are the ones trained on, and the largest spread over all 184 outputs is below the
+threshold stored in the checkpoint (``spread_threshold``, set from the validation split
+at training time). Outside it the caller should fall back to the full solver
+(``highfi.run``).
 
 The spread of five members is not itself a calibrated error bar (on the ducarne2017 test
 split, +-2 spreads held the full solver's value in 73-77 % of cases). Checkpoints carry a
