@@ -375,7 +375,8 @@ def _fit(x_train, y_train, x_val, y_val, config, bounds, progress, state_file=No
         None if config.column_weights is None
         else torch.as_tensor(config.column_weights, dtype=torch.float32))
     # fused: one kernel for all parameters instead of a loop over them (the same update,
-    # repeatable; 5 x 128: 0.82-0.89 of the time per step on one or two threads, here)
+    # repeatable; 5 x 128 in this loop: 0.87-0.91 of the time per step on two threads,
+    # 0.90-1.09 on one; benchmarks/bench_training.py)
     opt = torch.optim.Adam(model.parameters(), lr=config.lr, weight_decay=config.weight_decay,
                            fused=True)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(

@@ -894,21 +894,29 @@ def test_max_of_components_is_the_largest_component_column_by_column():
 
 
 def test_a_prediction_s_max_is_its_largest_component(trained):
-    """As in the full solver (highfi.indicators: "max" is the largest of x, y, z): exactly
-    in every member, in both passes of the network; the ensemble's value is their mean."""
+    """As in the full solver (highfi.indicators: "max" is the largest of x, y, z): each
+    member's "max" is the largest of the network's own x, y and z outputs, its components
+    are the network's, and the prediction (both passes) is the members' mean of that."""
     df, model, _ = trained
     s, c, _ = arrays(df)
-    blocks = {ind: [domain.output_block(ind, comp) for comp in domain.OUT_COMPONENTS]
-              for ind in domain.INDICATORS}
+    blocks = [[domain.output_block(ind, comp) for comp in domain.OUT_COMPONENTS]
+              for ind in domain.INDICATORS]
     for rows in (slice(0, 1), slice(0, 40)):   # the numpy and the torch pass
-        v = model.predict_arrays(s[rows], c[rows]).value_m_s
+        x = torch.from_numpy(domain.features(s[rows], c[rows], np.float32, model.features))
+        with torch.no_grad():
+            raw = model.ensemble.log_outputs(x).numpy()   # the network's own outputs
         members = model.log_members(s[rows], c[rows])
-        for b in blocks.values():
-            # the members' mean of their maxima: never below the largest component's mean
-            comps = np.stack([v[:, blk] for blk in b[:3]])
-            assert np.all(v[:, b[3]] >= comps.max(axis=0) * (1 - 2e-6))
-            np.testing.assert_array_equal(
-                members[..., b[3]], np.stack([members[..., blk] for blk in b[:3]]).max(axis=0))
+        v = model.predict_arrays(s[rows], c[rows]).value_m_s
+        np.testing.assert_allclose(np.log(v), members.mean(axis=0), rtol=0, atol=2e-5)
+        for b in blocks:
+            comps = np.stack([raw[..., blk] for blk in b[:3]])
+            for blk in b[:3]:
+                np.testing.assert_array_equal(members[..., blk], raw[..., blk])
+            np.testing.assert_array_equal(members[..., b[3]], comps.max(axis=0))
+            assert not np.array_equal(raw[..., b[3]], comps.max(axis=0))  # it did change
+            # the mean of the members' maxima is never below the largest component's mean
+            vc = np.stack([v[:, blk] for blk in b[:3]])
+            assert np.all(v[:, b[3]] >= vc.max(axis=0) * (1 - 2e-6))
 
 
 def test_output_block_names_its_columns():
