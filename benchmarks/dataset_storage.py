@@ -7,7 +7,7 @@ loose shards (per scenario), the total, and the median wall time of
 ``surrogate.dataset.load_dataset`` over ``--repeat`` calls (after one untimed call, so
 the files are in the page cache). Format version 2 packs 80 finished shards into one file
 and stores the outputs as float32 (surrogate/dataset.py); version 1 kept 50-row float64
-shards.
+shards; version 3 does not store the "max" columns (derived on load).
 """
 
 from __future__ import annotations

@@ -34,6 +34,16 @@ them leaves either the shards or the pack in the manifest, and the next run comp
 step). The outputs are stored as float32 (7 significant digits, far below the 0.1 %
 smoothness of the targets) with Parquet's byte-stream-split encoding: about 0.7 KB per
 scenario in a pack, against 2.7 KB in the float64 shards of format version 1.
+
+Format version 3 does not store the 46 "max" columns: the full solver's "max" is the
+largest of the x, y and z values (``highfi.indicators``), so ``load_dataset`` derives it
+exactly (a maximum of float32 numbers is one of them) and a set reads the same, with the
+same :func:`dataset_hash`, as it did in version 2. A scenario is about 0.54 KB in a pack.
+:func:`result_row` refuses a result whose "max" is not its largest component, so nothing is
+lost. Re-running the ``generate`` call of a version-2 set rewrites its packs without the
+"max" columns, one pack at a time and atomically, after checking that each stored "max"
+is the largest component bit for bit (a file of either layout reads the same, so a kill
+in the middle loses nothing).
 ``load_dataset`` rounds the outputs of a version-1 shard to float32 once its set is
 version 2, so a set reads the same whether a shard is loose, packed, or was written before
 the format changed. A version-1 set is upgraded in place by re-running its ``generate``
@@ -83,8 +93,10 @@ from surrogate import domain
 from surrogate.paths import green_dir
 
 FORMAT = "humpvib-dataset"
-FORMAT_VERSION = 2
-READABLE_VERSIONS = (1, 2)  # 1: float64 outputs in shards, no packs
+FORMAT_VERSION = 3
+# 1: float64 outputs in shards, no packs; 2: float32, packs, the "max" columns stored;
+# 3: the "max" columns derived on load
+READABLE_VERSIONS = (1, 2, 3)
 MANIFEST = "manifest.json"
 METHODS = ("sobol", "lhs")
 BACKENDS = ("loky", "dask")
@@ -92,6 +104,11 @@ DEFAULT_SHARD_SIZE = 50
 DEFAULT_PACK_SHARDS = 80  # 4,000 scenarios per pack at the default shard size
 OUTPUT_DTYPE = "float32"  # of the stored outputs from format version 2
 ERROR_COLUMN = "error"  # per scenario: "" or the message of a failed run
+# the "max" columns, derived on load (format version 3), and the columns stored
+MAX_COLUMNS = tuple(c for ind in domain.INDICATORS
+                    for c in domain.OUTPUT_COLUMNS[domain.output_block(ind, "max")])
+STORED_OUTPUT_COLUMNS = tuple(c for c in domain.OUTPUT_COLUMNS if c not in MAX_COLUMNS)
+_STORED_J = np.array([domain.OUTPUT_COLUMNS.index(c) for c in STORED_OUTPUT_COLUMNS])
 
 
 # --------------------------------------------------------------------------- design
@@ -205,7 +222,8 @@ def runner_name(runner) -> str:
 def result_row(result: Result, scenario_index: int = -1) -> np.ndarray:
     """The 184 outputs (m/s) of one result in the order of
     :data:`surrogate.domain.OUTPUT_COLUMNS`, checked (``scenario_index`` names it in
-    errors)."""
+    errors): positive and finite, and each "max" the largest of its x, y and z (what the
+    full solver computes, and what :func:`load_dataset` derives instead of storing it)."""
     if not isinstance(result, Result):
         raise TypeError(f"runner returned {type(result).__name__} for scenario "
                         f"{scenario_index}; expected highfi.Result")
@@ -220,6 +238,12 @@ def result_row(result: Result, scenario_index: int = -1) -> np.ndarray:
                 raise ValueError(f"scenario {scenario_index}: {ind} {c} must be "
                                  f"{len(domain.DISTANCES)} positive finite values (m/s)")
             parts.append(a)
+        largest = np.max(parts[-4:-1], axis=0)
+        if not np.array_equal(parts[-1], largest):
+            j = int(np.argmax(parts[-1] != largest))
+            raise ValueError(f"scenario {scenario_index}: {ind} max at "
+                             f"{domain.DISTANCES[j]:g} m is {parts[-1][j]:.9g} m/s, not the "
+                             f"largest of x, y and z ({largest[j]:.9g} m/s)")
     return np.concatenate(parts)
 
 
@@ -271,7 +295,7 @@ def _shard_table(start: int, shape_idx, cont, outputs, errors):
             "shape": pa.array([domain.SHAPES[int(k)] for k in shape_idx], type=pa.string())}
     for j, name in enumerate(domain.CONTINUOUS):
         cols[name] = pa.array(np.asarray(cont[:, j], dtype=np.float64))
-    for j, name in enumerate(domain.OUTPUT_COLUMNS):
+    for j, name in zip(_STORED_J, STORED_OUTPUT_COLUMNS, strict=True):  # no "max" (v3)
         cols[name] = pa.array(np.ascontiguousarray(outputs[:, j], dtype=OUTPUT_DTYPE))
     cols[ERROR_COLUMN] = pa.array(list(errors), type=pa.string())
     return pa.table(cols)
@@ -285,13 +309,70 @@ def _outputs_as(schema, dtype):
     return pa.schema([pa.field(f.name, typ) if f.name in out else f for f in schema])
 
 
+def _derived_max(table, ind: str, j: int):
+    """The "max" column of indicator ``ind`` at the ``j``-th distance: the largest of the
+    x, y and z columns of ``table`` (exact: it is one of them)."""
+    import pyarrow.compute as pc
+
+    cols = [table.column(domain.OUTPUT_COLUMNS[domain.output_block(ind, c)][j])
+            for c in domain.COMPONENTS]
+    return pc.max_element_wise(*cols)
+
+
+def _with_max(table, names: list[str]):
+    """``table``'s columns ``names`` in that order, the "max" columns derived where they
+    are not stored (format 3)."""
+    import pyarrow as pa
+
+    have = set(table.column_names)
+    derived = {name: _derived_max(table, ind, j) for ind in domain.INDICATORS
+               for j, name in enumerate(domain.OUTPUT_COLUMNS[domain.output_block(ind, "max")])
+               if name not in have}
+    return pa.table({c: derived[c] if c in derived else table.column(c) for c in names})
+
+
+def _without_max(table, what: str):
+    """``table`` without its stored "max" columns (if any), once each is checked to be the
+    largest component bit for bit; otherwise :class:`InputError` naming ``what`` (the
+    file), the column and the scenario, and nothing is dropped."""
+    stored = [c for c in MAX_COLUMNS if c in table.column_names]
+    for ind in domain.INDICATORS:
+        for j, name in enumerate(domain.OUTPUT_COLUMNS[domain.output_block(ind, "max")]):
+            if name not in stored:
+                continue
+            a = table.column(name).to_numpy()
+            b = _derived_max(table, ind, j).to_numpy()
+            ok = (a == b) | (np.isnan(a) & np.isnan(b))  # a failed scenario: NaN everywhere
+            if not ok.all():
+                i = int(np.argmax(~ok))
+                k = int(table.column("scenario_index")[i].as_py())
+                raise InputError(f"{what}: {name} of scenario {k} is {a[i]:.9g} m/s, not the "
+                                 f"largest of x, y and z ({b[i]:.9g} m/s); a set of format "
+                                 f"version {FORMAT_VERSION} cannot store it (it derives "
+                                 "\"max\"): keep this set where it is and generate a new one "
+                                 "in another directory")
+    return table.drop_columns(stored)
+
+
+def _drop_stored_max(out: Path, packs: list[dict]) -> None:
+    """Rewrite each listed pack that still stores the "max" columns (format version 2)
+    without them, atomically and one at a time; a file of either layout reads the same."""
+    import pyarrow.parquet as pq
+
+    for pk in packs:
+        f = out / pk["file"]
+        if MAX_COLUMNS[0] in pq.read_schema(f).names:
+            _write_shard(f, _without_max(pq.read_table(f), f"dataset {str(out)!r}: "
+                                         f"pack {pk['file']}"))
+
+
 def _write_shard(path: Path, table) -> None:
     """A shard or a pack, atomically. Byte-stream-split floats compress (the exponent
     bytes of neighbouring rows agree); no column statistics, which nothing reads and which
     would double the footer."""
     import pyarrow.parquet as pq
 
-    floats = [*domain.CONTINUOUS, *domain.OUTPUT_COLUMNS]
+    floats = [c for c in (*domain.CONTINUOUS, *domain.OUTPUT_COLUMNS) if c in table.column_names]
     _atomic_write_bytes(path, lambda p: pq.write_table(
         table, p, compression="zstd", write_statistics=False,
         use_dictionary=["shape", ERROR_COLUMN], use_byte_stream_split=floats))
@@ -526,6 +607,7 @@ def generate(
             manifest["earlier_code_versions"] = earlier
         manifest["created_utc"] = old.get("created_utc")
         manifest["packs"] = _kept_packs(out, old.get("packs", []), manifest["shards"])
+        _drop_stored_max(out, manifest["packs"])  # a version-2 set becomes version 3
         if reused_doc is None and old.get("reused"):
             reused_doc = old["reused"]
     else:
@@ -623,8 +705,10 @@ def _pack(out: Path, manifest: dict, pack_shards: int) -> None:
                    and _shard_ok(out / shards[k]["file"], size) for k in group):
             continue
         table = pa.concat_tables([pq.read_table(out / shards[k]["file"]) for k in group])
-        # a version-1 shard holds float64 outputs
+        # a version-1 shard holds float64 outputs, a version-1 or 2 one the "max" columns
         table = table.cast(_outputs_as(table.schema, OUTPUT_DTYPE))
+        table = _without_max(table, f"dataset {str(out)!r}: shards {first}-"
+                             f"{first + pack_shards - 1}")
         last = first + pack_shards - 1
         pk = {"file": pack_name(first, last), "first_shard": first, "last_shard": last,
               "start": shards[first]["start"], "stop": shards[last]["stop"]}
@@ -875,6 +959,7 @@ def load_dataset(path: str | Path):
     d = Path(path)
     m = read_manifest(d)
     expected = ["scenario_index", *domain.INPUT_COLUMNS, *domain.OUTPUT_COLUMNS, ERROR_COLUMN]
+    stored = ["scenario_index", *domain.INPUT_COLUMNS, *STORED_OUTPUT_COLUMNS, ERROR_COLUMN]
     shards = m["shards"]
     packs = m.get("packs", [])
     packed = _packed_shards(packs)
@@ -897,12 +982,13 @@ def load_dataset(path: str | Path):
                              "delete it and re-run the generation to redo it") from None
         idx = t.column("scenario_index").to_numpy() if "scenario_index" in t.column_names \
             else None
-        if (t.column_names != expected or idx is None
+        if (t.column_names not in (expected, stored) or idx is None
                 or not np.array_equal(idx, np.arange(start, stop))):
             raise InputError(f"dataset {str(d)!r}: {name} does not hold scenarios "
                              f"{start}-{stop - 1} with the expected columns")
         if m.get("output_dtype") == OUTPUT_DTYPE:  # version 2: a version-1 shard rounded
             t = t.cast(_outputs_as(t.schema, OUTPUT_DTYPE))
+        t = _with_max(t, expected)  # format 3 stores no "max" (a file of 1 or 2 does)
         tables.append(t.cast(_outputs_as(t.schema, np.float64)))
     if tables:
         df = pa.concat_tables(tables).to_pandas()

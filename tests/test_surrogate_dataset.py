@@ -306,7 +306,7 @@ def test_packs_hold_finished_full_shards_and_read_the_same(tmp_path):
     assert files == [MANIFEST, "pack-00000-00002.parquet", "pack-00003-00005.parquet",
                      "pack-00006-00008.parquet"] + [shard_name(k) for k in (9, 10, 11)]
     m = json.loads((out / MANIFEST).read_text())
-    assert m["format_version"] == 2 and m["output_dtype"] == "float32"
+    assert m["format_version"] == 3 and m["output_dtype"] == "float32"
     assert [(p["first_shard"], p["last_shard"], p["start"], p["stop"]) for p in m["packs"]] \
         == [(0, 2, 0, 6), (3, 5, 6, 12), (6, 8, 12, 18)]
     df, ref_df = load_dataset(out), load_dataset(ref)
@@ -410,15 +410,26 @@ def test_a_lost_pack_is_reported_and_redone(tmp_path):
         load_dataset(out)
 
 
+def _store_max(mp) -> None:
+    """Make ``generate`` write the "max" columns, as format versions 1 and 2 did."""
+    import surrogate.dataset as ds
+
+    mp.setattr(ds, "STORED_OUTPUT_COLUMNS", domain.OUTPUT_COLUMNS)
+    mp.setattr(ds, "_STORED_J", np.arange(domain.N_OUTPUTS))
+    mp.setattr(ds, "_without_max", lambda table, what: table)  # packs keep them too
+
+
 def test_a_version_1_set_is_upgraded_in_place(tmp_path, monkeypatch):
-    """Format version 1 stored float64 outputs in shards only. Re-running its command
-    packs it; it then reads as float32-rounded numbers, the same as a set made today."""
+    """Format version 1 stored float64 outputs, "max" columns included, in shards only.
+    Re-running its command packs it; it then reads as float32-rounded numbers, the same as
+    a set made today."""
     import surrogate.dataset as ds
 
     ref, kw = _packed_pair(tmp_path)
     old = tmp_path / "v1"
     with monkeypatch.context() as mp:
         mp.setattr(ds, "OUTPUT_DTYPE", "float64")
+        _store_max(mp)
         generate(old, n=23, pack_shards=0, **kw)
     m = json.loads((old / MANIFEST).read_text())
     for key in ("output_dtype", "packs"):  # what version 1 did not write
@@ -431,13 +442,107 @@ def test_a_version_1_set_is_upgraded_in_place(tmp_path, monkeypatch):
     generate(old, n=23, pack_shards=3, **kw)
     assert _CountingRunner.calls == []
     m = json.loads((old / MANIFEST).read_text())
-    assert m["format_version"] == 2 and len(m["packs"]) == 3
+    assert m["format_version"] == 3 and len(m["packs"]) == 3
     v2 = load_dataset(old)
     pd.testing.assert_frame_equal(v2, load_dataset(ref), check_exact=True)
     # the loose version-1 shards (9-11) are float64 on disk and read rounded
     assert v2.loc[22, "ppv_y_03m"] == np.float32(toy_run(design(23, seed=4)[22]).ppv_m_s["y"][1])
     y1, y2 = (d[list(domain.OUTPUT_COLUMNS)].to_numpy() for d in (v1, v2))
     assert 0 < np.max(np.abs(y2 / y1 - 1)) <= 2.0 ** -24
+
+
+def test_a_set_stores_no_max_and_reads_it_as_the_largest_component(tmp_path):
+    """Format version 3: no file holds the "max" columns; the set reads them as the
+    largest of x, y and z, which is what the runner itself returned (toy_run computes its
+    own "max"), as float32 like every output."""
+    import pyarrow.parquet as pq
+
+    from surrogate.dataset import MAX_COLUMNS, STORED_OUTPUT_COLUMNS
+
+    ref, kw = _packed_pair(tmp_path)
+    out = generate(tmp_path / "packed", n=23, pack_shards=3, **kw)
+    assert len(MAX_COLUMNS) == 46 and len(STORED_OUTPUT_COLUMNS) == 138
+    for d in (ref, out):
+        for f in d.glob("*.parquet"):
+            names = pq.read_schema(f).names
+            assert not set(MAX_COLUMNS) & set(names) and set(STORED_OUTPUT_COLUMNS) <= set(names)
+    df = load_dataset(out)
+    assert list(df.columns[-domain.N_OUTPUTS:]) == list(domain.OUTPUT_COLUMNS)
+    direct = np.array([[np.float32(v) for ind in (r.ppv_m_s, r.kbf_max_m_s)
+                        for c in domain.OUT_COMPONENTS for v in ind[c]]
+                       for r in map(toy_run, design(23, seed=4))])
+    assert np.array_equal(df[list(domain.OUTPUT_COLUMNS)].to_numpy(), direct)
+
+
+def _version_2_set(tmp_path, monkeypatch, kw, name="v2"):
+    """A set as format version 2 wrote it: packs and shards with the "max" columns."""
+    old = tmp_path / name
+    with monkeypatch.context() as mp:
+        _store_max(mp)
+        generate(old, n=23, pack_shards=3, **kw)
+    m = json.loads((old / MANIFEST).read_text())
+    (old / MANIFEST).write_text(json.dumps(dict(m, format_version=2)))
+    return old
+
+
+def test_a_version_2_set_is_upgraded_in_place_with_the_same_numbers(tmp_path, monkeypatch):
+    """Re-running a version-2 set's command rewrites its packs without the "max" columns:
+    nothing is run, the set reads the same bit for bit (same dataset hash, so its models'
+    records stay valid), and the packs are smaller. A kill after the first pack is
+    rewritten leaves a set that reads the same too."""
+    import pyarrow.parquet as pq
+
+    import surrogate.dataset as ds
+
+    ref, kw = _packed_pair(tmp_path)
+    ref_df = load_dataset(ref)
+    old = _version_2_set(tmp_path, monkeypatch, kw)
+    packs = json.loads((old / MANIFEST).read_text())["packs"]
+    before = {pk["file"]: (old / pk["file"]).stat().st_size for pk in packs}
+    assert all(ds.MAX_COLUMNS[0] in pq.read_schema(old / f).names for f in before)
+    pd.testing.assert_frame_equal(load_dataset(old), ref_df, check_exact=True)
+    ds._drop_stored_max(old, packs[:1])  # what a kill after the first rewrite leaves
+    pd.testing.assert_frame_equal(load_dataset(old), ref_df, check_exact=True)
+    _CountingRunner.calls = []
+    generate(old, n=23, pack_shards=3, **kw)
+    assert _CountingRunner.calls == []
+    assert json.loads((old / MANIFEST).read_text())["format_version"] == 3
+    for f, size in before.items():
+        assert ds.MAX_COLUMNS[0] not in pq.read_schema(old / f).names
+        assert (old / f).stat().st_size < 0.9 * size
+    new_df = load_dataset(old)
+    pd.testing.assert_frame_equal(new_df, ref_df, check_exact=True)
+    assert dataset_hash(new_df) == dataset_hash(ref_df)
+
+
+def test_an_upgrade_refuses_a_stored_max_that_is_not_the_largest_component(tmp_path,
+                                                                           monkeypatch):
+    """Format version 3 cannot hold a "max" that is not the largest component: the
+    upgrade stops, naming the pack, the column and the scenario, and leaves the pack as it
+    was. ``result_row`` refuses a result with such a "max" (so ``run_shard`` records its
+    scenario as failed)."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    import surrogate.dataset as ds
+
+    _, kw = _packed_pair(tmp_path)
+    old = _version_2_set(tmp_path, monkeypatch, kw)
+    f = old / "pack-00003-00005.parquet"
+    t = pq.read_table(f)
+    j = t.column_names.index("ppv_max_05m")
+    col = t.column(j).to_numpy().copy()
+    col[2] *= 1.5  # scenario 8
+    ds._write_shard(f, t.set_column(j, "ppv_max_05m", pa.array(col)))
+    kept = f.read_bytes()
+    with pytest.raises(InputError, match=r"pack pack-00003-00005.parquet: ppv_max_05m of "
+                                         r"scenario 8 is .* not the largest of x, y and z"):
+        generate(old, n=23, pack_shards=3, **kw)
+    assert f.read_bytes() == kept
+    r = toy_run(design(1, seed=4)[0])
+    r.ppv_m_s["max"] = r.ppv_m_s["max"] * 1.01
+    with pytest.raises(ValueError, match="scenario 7: ppv max at 2 m is .* not the largest"):
+        ds.result_row(r, 7)
 
 
 # ------------------------------------------------------------------------- resume, kill
