@@ -704,11 +704,14 @@ def _pack(out: Path, manifest: dict, pack_shards: int) -> None:
         if not all(shards[k]["stop"] - shards[k]["start"] == size
                    and _shard_ok(out / shards[k]["file"], size) for k in group):
             continue
-        table = pa.concat_tables([pq.read_table(out / shards[k]["file"]) for k in group])
         # a version-1 shard holds float64 outputs, a version-1 or 2 one the "max" columns
-        table = table.cast(_outputs_as(table.schema, OUTPUT_DTYPE))
-        table = _without_max(table, f"dataset {str(out)!r}: shards {first}-"
-                             f"{first + pack_shards - 1}")
+        # (a grown set may pack its loose older shards with new ones)
+        parts = []
+        for k in group:
+            t = pq.read_table(out / shards[k]["file"])
+            parts.append(_without_max(t.cast(_outputs_as(t.schema, OUTPUT_DTYPE)),
+                                      f"dataset {str(out)!r}: {shards[k]['file']}"))
+        table = pa.concat_tables(parts)
         last = first + pack_shards - 1
         pk = {"file": pack_name(first, last), "first_shard": first, "last_shard": last,
               "start": shards[first]["start"], "stop": shards[last]["stop"]}

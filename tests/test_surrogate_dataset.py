@@ -513,6 +513,13 @@ def test_a_version_2_set_is_upgraded_in_place_with_the_same_numbers(tmp_path, mo
     new_df = load_dataset(old)
     pd.testing.assert_frame_equal(new_df, ref_df, check_exact=True)
     assert dataset_hash(new_df) == dataset_hash(ref_df)
+    # grown by this code, a pack holds loose shards of version 2 (9-10) and new ones
+    grown_ref, _ = _packed_pair(tmp_path / "grown-ref", n=40)
+    _CountingRunner.calls = []
+    generate(old, n=40, pack_shards=3, **kw)
+    assert len(_CountingRunner.calls) == 40 - 22
+    assert not set(ds.MAX_COLUMNS) & set(pq.read_schema(old / "pack-00009-00011.parquet").names)
+    pd.testing.assert_frame_equal(load_dataset(old), load_dataset(grown_ref), check_exact=True)
 
 
 def test_an_upgrade_refuses_a_stored_max_that_is_not_the_largest_component(tmp_path,
