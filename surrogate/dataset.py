@@ -34,6 +34,11 @@ them leaves either the shards or the pack in the manifest, and the next run comp
 step). The outputs are stored as float32 (7 significant digits, far below the 0.1 %
 smoothness of the targets) with Parquet's byte-stream-split encoding: about 0.7 KB per
 scenario in a pack, against 2.7 KB in the float64 shards of format version 1.
+``load_dataset`` rounds the outputs of a version-1 shard to float32 once its set is
+version 2 or later, so a set reads the same whether a shard is loose, packed, or written before
+the format changed. A version-1 set is upgraded in place by re-running its ``generate``
+call (the numbers change by at most 2^-24 = 6e-8 relative, so a model trained on the
+version-1 set sees another dataset hash).
 
 Format version 3 does not store the 46 "max" columns: the full solver's "max" is the
 largest of the x, y and z values (``highfi.indicators``), so ``load_dataset`` derives it
@@ -44,11 +49,6 @@ lost. Re-running the ``generate`` call of a version-2 set rewrites its packs wit
 "max" columns, one pack at a time and atomically, after checking that each stored "max"
 is the largest component bit for bit (a file of either layout reads the same, so a kill
 in the middle loses nothing).
-``load_dataset`` rounds the outputs of a version-1 shard to float32 once its set is
-version 2, so a set reads the same whether a shard is loose, packed, or was written before
-the format changed. A version-1 set is upgraded in place by re-running its ``generate``
-call (the numbers change by at most 2^-24 = 6e-8 relative, so a model trained on the
-version-1 set sees another dataset hash).
 
 A set made by an older code version can seed one of the current version
 (``generate(..., reuse=OLD_DIR)``, ``surrogate dataset --reuse OLD_DIR``): the scenarios
@@ -104,9 +104,12 @@ DEFAULT_SHARD_SIZE = 50
 DEFAULT_PACK_SHARDS = 80  # 4,000 scenarios per pack at the default shard size
 OUTPUT_DTYPE = "float32"  # of the stored outputs from format version 2
 ERROR_COLUMN = "error"  # per scenario: "" or the message of a failed run
-# the "max" columns, derived on load (format version 3), and the columns stored
-MAX_COLUMNS = tuple(c for ind in domain.INDICATORS
-                    for c in domain.OUTPUT_COLUMNS[domain.output_block(ind, "max")])
+# each "max" column (derived on load from format version 3) and its x, y, z columns
+_MAX_OF = {m: tuple(domain.OUTPUT_COLUMNS[domain.output_block(ind, c)][j]
+                    for c in domain.COMPONENTS)
+           for ind in domain.INDICATORS
+           for j, m in enumerate(domain.OUTPUT_COLUMNS[domain.output_block(ind, "max")])}
+MAX_COLUMNS = tuple(_MAX_OF)
 STORED_OUTPUT_COLUMNS = tuple(c for c in domain.OUTPUT_COLUMNS if c not in MAX_COLUMNS)
 _STORED_J = np.array([domain.OUTPUT_COLUMNS.index(c) for c in STORED_OUTPUT_COLUMNS])
 
@@ -309,14 +312,12 @@ def _outputs_as(schema, dtype):
     return pa.schema([pa.field(f.name, typ) if f.name in out else f for f in schema])
 
 
-def _derived_max(table, ind: str, j: int):
-    """The "max" column of indicator ``ind`` at the ``j``-th distance: the largest of the
-    x, y and z columns of ``table`` (exact: it is one of them)."""
+def _derived_max(table, name: str):
+    """The "max" column ``name``: the largest of its x, y and z columns of ``table``
+    (exact: it is one of them)."""
     import pyarrow.compute as pc
 
-    cols = [table.column(domain.OUTPUT_COLUMNS[domain.output_block(ind, c)][j])
-            for c in domain.COMPONENTS]
-    return pc.max_element_wise(*cols)
+    return pc.max_element_wise(*(table.column(c) for c in _MAX_OF[name]))
 
 
 def _with_max(table, names: list[str]):
@@ -325,10 +326,8 @@ def _with_max(table, names: list[str]):
     import pyarrow as pa
 
     have = set(table.column_names)
-    derived = {name: _derived_max(table, ind, j) for ind in domain.INDICATORS
-               for j, name in enumerate(domain.OUTPUT_COLUMNS[domain.output_block(ind, "max")])
-               if name not in have}
-    return pa.table({c: derived[c] if c in derived else table.column(c) for c in names})
+    return pa.table({c: table.column(c) if c in have else _derived_max(table, c)
+                     for c in names})
 
 
 def _without_max(table, what: str):
@@ -336,21 +335,18 @@ def _without_max(table, what: str):
     largest component bit for bit; otherwise :class:`InputError` naming ``what`` (the
     file), the column and the scenario, and nothing is dropped."""
     stored = [c for c in MAX_COLUMNS if c in table.column_names]
-    for ind in domain.INDICATORS:
-        for j, name in enumerate(domain.OUTPUT_COLUMNS[domain.output_block(ind, "max")]):
-            if name not in stored:
-                continue
-            a = table.column(name).to_numpy()
-            b = _derived_max(table, ind, j).to_numpy()
-            ok = (a == b) | (np.isnan(a) & np.isnan(b))  # a failed scenario: NaN everywhere
-            if not ok.all():
-                i = int(np.argmax(~ok))
-                k = int(table.column("scenario_index")[i].as_py())
-                raise InputError(f"{what}: {name} of scenario {k} is {a[i]:.9g} m/s, not the "
-                                 f"largest of x, y and z ({b[i]:.9g} m/s); a set of format "
-                                 f"version {FORMAT_VERSION} cannot store it (it derives "
-                                 "\"max\"): keep this set where it is and generate a new one "
-                                 "in another directory")
+    for name in stored:
+        a = table.column(name).to_numpy()
+        b = _derived_max(table, name).to_numpy()
+        ok = (a == b) | (np.isnan(a) & np.isnan(b))  # a failed scenario: NaN everywhere
+        if not ok.all():
+            i = int(np.argmax(~ok))
+            k = int(table.column("scenario_index")[i].as_py())
+            raise InputError(f"{what}: {name} of scenario {k} is {a[i]:.9g} m/s, not the "
+                             f"largest of x, y and z ({b[i]:.9g} m/s); a set of format "
+                             f"version {FORMAT_VERSION} cannot store it (it derives "
+                             "\"max\"): keep this set where it is and generate a new one "
+                             "in another directory")
     return table.drop_columns(stored)
 
 
