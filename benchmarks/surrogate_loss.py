@@ -1,13 +1,14 @@
 """Which training loss, width and set size: single members on the same split.
 
 Run: python benchmarks/surrogate_loss.py [--data data/datasets/ducarne2017]
-         [--runs mse,l1,l1-wide,l1-deep,curve] [--epochs 300] [--out FILE.json]
+         [--runs mse,l1,l1-wide,l1-deep,curve] [--epochs 300] [--seed 0] [--out FILE.json]
 
 Trains one member of ``surrogate train``'s ensemble (4 x 128, SiLU; ``surrogate.train.fit``,
 the same split, early stopping on validation, the cosine schedule run to ``--epochs``)
 per run and prints the median relative error |pred / true - 1| over all 184 outputs on the
 train, validation and test splits, the worst per-column median and the worst per-column
-95th percentile on the test split:
+95th percentile on the test split. Each prediction's "max" columns are the largest of its
+x, y and z (``domain.complete_outputs``), as in ``surrogate.predict``:
 
     mse      the mean squared error of the standardised ln indicators (the earlier
              default)
@@ -18,6 +19,10 @@ train, validation and test splits, the worst per-column median and the worst per
     l1-wide5 l1 with 5 x 256
     l1-modal, l1-deep-modal
              l1 and l1-deep with the modal phase features as well (``--features modal``)
+    l1-deep-modal-components
+             l1-deep-modal with the 138 x, y, z outputs only (``--outputs components``):
+             predictions read "max" as the largest component, so a network's own "max"
+             outputs are never used; does training them cost the others accuracy?
     curve    l1 on 1/8, 1/4 and 1/2 of the training rows (validation and test unchanged),
              with l1 on all of them: the data-scaling exponent
 
@@ -50,6 +55,8 @@ RUNS = {
     "l1-wide5": {"loss": "l1", "hidden": (256, 256, 256, 256, 256)},
     "l1-modal": {"loss": "l1", "features": "modal"},
     "l1-deep-modal": {"loss": "l1", "hidden": (128, 128, 128, 128, 128), "features": "modal"},
+    "l1-deep-modal-components": {"loss": "l1", "hidden": (128, 128, 128, 128, 128),
+                                 "features": "modal", "outputs": "components"},
 }
 CURVE_FRACTIONS = (0.125, 0.25, 0.5)
 
@@ -58,8 +65,9 @@ def scores(ens, x, y, parts) -> dict:
     out = {}
     with torch.no_grad():
         for name, rows in parts.items():
-            pred = ens.log_outputs(torch.as_tensor(x[rows], dtype=torch.float32)).mean(0)
-            err = relative_error(y[rows], np.exp(pred.double().numpy()))
+            logs = ens.log_outputs(torch.as_tensor(x[rows], dtype=torch.float32)).numpy()
+            pred = domain.complete_outputs(logs).mean(0)   # each member's, as predict does
+            err = relative_error(y[rows], np.exp(pred.astype(np.float64)))
             out[name] = float(np.median(err))
             if name == "test":
                 out["test_worst_median"] = float(np.median(err, axis=0).max())
@@ -74,6 +82,8 @@ def main() -> None:
                    help=f"comma-separated, of {', '.join([*RUNS, 'curve'])}")
     p.add_argument("--epochs", type=int, default=300)
     p.add_argument("--threads", type=int, default=1, help="torch threads (1)")
+    p.add_argument("--seed", type=int, default=0,
+                   help="the split's and the initialisation's seed (0, as registered)")
     p.add_argument("--out", default=None, help="write the figures as JSON here")
     args = p.parse_args()
     runs = args.runs.split(",")
@@ -87,7 +97,7 @@ def main() -> None:
     logy = np.log(y)
     xs = {}   # the feature matrix of each feature set, made when a run first needs it
     base = TrainConfig(hidden=(128, 128, 128, 128), n_members=1, max_epochs=args.epochs,
-                       patience=args.epochs, threads=args.threads)
+                       patience=args.epochs, threads=args.threads, seed=args.seed)
     parts = split_frame(df, base)
     jobs = [(name, RUNS[name], 1.0) for name in runs if name in RUNS]
     if "curve" in runs:
@@ -108,7 +118,7 @@ def main() -> None:
         t0 = time.perf_counter()
         ens, hist = fit(x[tr], logy[tr], x[parts["val"]], logy[parts["val"]], cfg)
         row = {"run": name, "loss": cfg.loss, "hidden": list(cfg.hidden),
-               "features": cfg.features,
+               "features": cfg.features, "outputs": cfg.outputs,
                "n_train": int(len(tr)), "seconds": time.perf_counter() - t0,
                "best_epoch": hist["best_epoch"][0],
                **scores(ens, x, y, {"train": tr, "val": parts["val"], "test": parts["test"]})}
@@ -132,7 +142,7 @@ def main() -> None:
 
 
 def doc(args, results: list[dict]) -> dict:
-    return {"data": args.data, "epochs": args.epochs, "threads": args.threads,
+    return {"data": args.data, "epochs": args.epochs, "threads": args.threads, "seed": args.seed,
             "runs": results}
 
 

@@ -62,7 +62,7 @@ def _add_generation(p) -> None:
 
 
 def _add_training(p) -> None:
-    from surrogate.config import FEATURE_SETS, LOSSES, TrainConfig
+    from surrogate.config import FEATURE_SETS, LOSSES, NETWORK_OUTPUTS, TrainConfig
 
     d = TrainConfig()
     p.add_argument("--hidden", type=hidden_widths, default=d.hidden,
@@ -79,6 +79,10 @@ def _add_training(p) -> None:
     p.add_argument("--features", choices=FEATURE_SETS, default=d.features,
                    help=f"input features ({d.features}; modal: with the modal phase features "
                    "of the truck, which paid on 131,072 scenarios and over-fitted on 4,000)")
+    p.add_argument("--outputs", choices=NETWORK_OUTPUTS, default=d.outputs,
+                   help=f"what the network predicts ({d.outputs}: all 184 outputs; "
+                   "components: the 138 x, y, z ones, and no 'max' of its own; the "
+                   "prediction's 'max' is the largest component either way)")
     p.add_argument("--batch-size", type=int, default=d.batch_size,
                    help=f"minibatch size ({d.batch_size})")
     p.add_argument("--lr", type=float, default=d.lr, help=f"Adam learning rate ({d.lr:g})")
@@ -101,7 +105,7 @@ def _train_config(args):
     check_range("--threads", args.threads, 1, 256, "threads")
     return TrainConfig(hidden=args.hidden, n_members=args.members, max_epochs=args.epochs,
                        patience=args.patience, batch_size=args.batch_size, lr=args.lr,
-                       loss=args.loss, features=args.features,
+                       loss=args.loss, features=args.features, outputs=args.outputs,
                        seed=args.train_seed, threads=args.threads,
                        max_seconds=None if args.max_minutes is None else 60 * check_range(
                            "--max-minutes", args.max_minutes, 0, 1e6, "min", lo_open=True))

@@ -10,6 +10,9 @@ from highfi.errors import InputError, check_range
 LOSSES = ("l1", "mse")
 # the input feature sets (surrogate.domain.FEATURE_SETS has their widths)
 FEATURE_SETS = ("physics", "modal")
+# what the network predicts (surrogate.domain.NETWORK_OUTPUTS has their columns): "all"
+# 184 outputs, or "components": the 138 x, y and z ones ("max" is their largest)
+NETWORK_OUTPUTS = ("all", "components")
 
 
 @dataclass(frozen=True)
@@ -45,6 +48,11 @@ class TrainConfig:
     column_weights: tuple[float, ...] | None = None  # per output, multiply its |ln error|
     #                                   in the loss (normalised to mean 1); None: all 1.
     #                                   See surrogate.train.validation_column_weights
+    #                                   (one per output of ``outputs``)
+    outputs: str = "all"              # NETWORK_OUTPUTS: "components" leaves the 46 "max"
+    #                                   outputs out of the network and the loss (the
+    #                                   prediction reads "max" as the largest component
+    #                                   either way)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
@@ -54,6 +62,9 @@ class TrainConfig:
         if self.features not in FEATURE_SETS:
             raise InputError(f"features = {self.features!r} is not known; allowed values: "
                              f"{', '.join(FEATURE_SETS)}")
+        if self.outputs not in NETWORK_OUTPUTS:
+            raise InputError(f"outputs = {self.outputs!r} is not known; allowed values: "
+                             f"{', '.join(NETWORK_OUTPUTS)}")
         check_range("val_fraction", self.val_fraction, 0.0, 0.5, "(-)", lo_open=True)
         check_range("test_fraction", self.test_fraction, 0.0, 0.5, "(-)")
         check_range("batch_size", self.batch_size, 1, 1e6, "rows")
@@ -74,11 +85,14 @@ class TrainConfig:
             object.__setattr__(self, "column_weights", tuple(v / mean for v in w))
 
     def to_json(self) -> dict:
-        """The hyperparameters as stored in meta.json (``column_weights`` only when set and
-        ``features`` only when not "physics", so that older records compare equal)."""
+        """The hyperparameters as stored in meta.json (``column_weights`` only when set,
+        ``features`` only when not "physics" and ``outputs`` only when not "all", so that
+        older records compare equal)."""
         out = asdict(self) | {"hidden": list(self.hidden)}
         if self.features == "physics":
             del out["features"]
+        if self.outputs == "all":
+            del out["outputs"]
         if self.column_weights is None:
             del out["column_weights"]
         else:
@@ -91,4 +105,5 @@ class TrainConfig:
         from surrogate.model import ModelConfig
 
         return ModelConfig(hidden=self.hidden, n_members=self.n_members,
-                           activation=self.activation, features=self.features)
+                           activation=self.activation, features=self.features,
+                           outputs=self.outputs)

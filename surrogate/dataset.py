@@ -109,9 +109,10 @@ _MAX_OF = {m: tuple(domain.OUTPUT_COLUMNS[domain.output_block(ind, c)][j]
                     for c in domain.COMPONENTS)
            for ind in domain.INDICATORS
            for j, m in enumerate(domain.OUTPUT_COLUMNS[domain.output_block(ind, "max")])}
-MAX_COLUMNS = tuple(_MAX_OF)
-STORED_OUTPUT_COLUMNS = tuple(c for c in domain.OUTPUT_COLUMNS if c not in MAX_COLUMNS)
-_STORED_J = np.array([domain.OUTPUT_COLUMNS.index(c) for c in STORED_OUTPUT_COLUMNS])
+MAX_COLUMNS = domain.MAX_COLUMNS
+assert MAX_COLUMNS == tuple(_MAX_OF)
+STORED_OUTPUT_COLUMNS = domain.COMPONENT_COLUMNS
+_STORED_J = domain.COMPONENT_J
 
 
 # --------------------------------------------------------------------------- design

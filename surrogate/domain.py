@@ -60,6 +60,17 @@ def output_columns() -> list[str]:
 
 
 OUTPUT_COLUMNS = tuple(output_columns())
+# the 46 "max" columns, and the 138 x, y and z ones (in OUTPUT_COLUMNS order) that a set
+# stores (format 3) and a "components" network predicts; "max" is the largest of them
+MAX_J = np.flatnonzero([c.rsplit("_", 2)[-2] == "max" for c in OUTPUT_COLUMNS])
+COMPONENT_J = np.setdiff1d(np.arange(N_OUTPUTS), MAX_J)
+MAX_COLUMNS = tuple(OUTPUT_COLUMNS[j] for j in MAX_J)
+COMPONENT_COLUMNS = tuple(OUTPUT_COLUMNS[j] for j in COMPONENT_J)
+N_COMPONENT_OUTPUTS = len(COMPONENT_J)
+# what a network may predict (ModelConfig.outputs, TrainConfig.outputs): all 184 columns,
+# or the 138 x, y, z ones
+NETWORK_OUTPUTS = {"all": np.arange(N_OUTPUTS), "components": COMPONENT_J}
+assert tuple(NETWORK_OUTPUTS) == config.NETWORK_OUTPUTS
 
 
 def output_block(indicator: str, component: str) -> slice:
@@ -84,6 +95,20 @@ def max_of_components(logs: np.ndarray) -> np.ndarray:
         for block in rest[1:]:
             np.maximum(out, block, out=out)
     return logs
+
+
+def complete_outputs(logs: np.ndarray) -> np.ndarray:
+    """A network's ln outputs (..., 184 in :data:`OUTPUT_COLUMNS` order, or ..., 138 in
+    :data:`COMPONENT_COLUMNS` order) -> (..., 184) whose "max" columns are the largest of
+    x, y and z (:func:`max_of_components`; the 184 are overwritten in place)."""
+    if logs.shape[-1] == N_OUTPUTS:
+        return max_of_components(logs)
+    if logs.shape[-1] != N_COMPONENT_OUTPUTS:
+        raise ValueError(f"expected {N_OUTPUTS} or {N_COMPONENT_OUTPUTS} output columns, "
+                         f"got {logs.shape[-1]}")
+    out = np.empty((*logs.shape[:-1], N_OUTPUTS), dtype=logs.dtype)
+    out[..., COMPONENT_J] = logs
+    return max_of_components(out)
 
 
 def check_bounds(bounds: dict[str, tuple[float, float]]) -> dict[str, tuple[float, float]]:

@@ -10,10 +10,12 @@ bounds of the training domain) and 15 physics features of a linear vehicle model
 peak tyre force per axle, ground-force spectrum in 13 bands; already about [-1, 1]): the
 22 of the "physics" set; the "modal" set adds 88 modal phase features (the ringing of the
 truck's four modes over the lags between the profile's kinks, in [-1, 1]). Outputs: the
-184 log indicators (ln of m/s) of
-:data:`surrogate.domain.OUTPUT_COLUMNS`, standardised with the training-set mean and
-standard deviation. Both scalings are ``register_buffer``s, so they travel in the
-``state_dict`` and a checkpoint is self-contained.
+log indicators (ln of m/s), standardised with the training-set mean and standard
+deviation: the 184 of :data:`surrogate.domain.OUTPUT_COLUMNS` (``outputs="all"``), or the
+138 x, y and z ones of :data:`surrogate.domain.COMPONENT_COLUMNS` (``outputs="components"``,
+from format version 4). Either way the prediction's "max" is the largest of x, y and z
+(:func:`surrogate.domain.complete_outputs`). Both scalings are ``register_buffer``s, so
+they travel in the ``state_dict`` and a checkpoint is self-contained.
 
 Checkpoint directory::
 
@@ -52,9 +54,10 @@ from surrogate import domain
 from surrogate.paths import models_dir
 
 FORMAT = "humpvib-surrogate"
-FORMAT_VERSION = 3  # 2: 7 + 15 input features (physics features of domain.features);
-#                    3: architecture records its feature set ("physics" or "modal")
-READ_FORMAT_VERSIONS = (2, 3)  # a version-2 checkpoint is one of the "physics" set
+FORMAT_VERSION = 4  # 2: 7 + 15 input features (physics features of domain.features);
+#                    3: architecture records its feature set ("physics" or "modal");
+#                    4: and its outputs ("all" 184 or "components" 138)
+READ_FORMAT_VERSIONS = (2, 3, 4)  # 2 is of the "physics" set; 2 and 3 predict "all"
 META_FILE = "meta.json"
 SAFETENSORS_FILE = "model.safetensors"
 TORCH_FILE = "weights.pt"
@@ -83,13 +86,16 @@ class ModelConfig:
     """Architecture of the ensemble (stored in meta.json as ``architecture``)."""
 
     n_features: int | None = None        # None: the width of ``features``
-    n_outputs: int = domain.N_OUTPUTS    # 2 indicators x 4 components x 23 distances
+    n_outputs: int | None = None         # None: the width of ``outputs``
     hidden: tuple[int, ...] = (128, 128, 128)  # widths of the hidden layers
     n_members: int = 5                   # ensemble size (spread = uncertainty)
     activation: str = "silu"
     features: str = "physics"            # the input feature set (domain.FEATURE_SETS):
     #                                      "physics" one-hot shape (3) + 4 ln inputs +
     #                                      physics (15); "modal" those + modal phases (88)
+    outputs: str = "all"                 # domain.NETWORK_OUTPUTS: "all" 184 (2 indicators
+    #                                      x 4 components x 23 distances) or "components"
+    #                                      138 (x, y, z; "max" is their largest)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
@@ -99,6 +105,15 @@ class ModelConfig:
         elif self.n_features != width:
             raise InputError(f"n_features = {self.n_features} does not match features = "
                              f"{self.features!r}, which has {width} columns")
+        if self.outputs not in domain.NETWORK_OUTPUTS:
+            raise InputError(f"outputs = {self.outputs!r} is not known; allowed values: "
+                             f"{', '.join(domain.NETWORK_OUTPUTS)}")
+        n_out = len(domain.NETWORK_OUTPUTS[self.outputs])
+        if self.n_outputs is None:
+            object.__setattr__(self, "n_outputs", n_out)
+        elif self.n_outputs != n_out:
+            raise InputError(f"n_outputs = {self.n_outputs} does not match outputs = "
+                             f"{self.outputs!r}, which has {n_out} columns")
         if self.activation not in ACTIVATIONS:
             raise InputError(f"activation = {self.activation!r} is not known; allowed values: "
                              f"{', '.join(ACTIVATIONS)}")
@@ -387,12 +402,10 @@ def load_checkpoint(ckpt_dir: str | Path) -> tuple[Ensemble, dict]:
     try:
         config = ModelConfig(**{k: arch[k] for k in ("n_features", "n_outputs", "hidden",
                                                      "n_members", "activation")},
-                             features=arch.get("features", "physics"))
+                             features=arch.get("features", "physics"),
+                             outputs=arch.get("outputs", "all"))
     except (KeyError, TypeError, InputError) as exc:
         raise _refuse(d, f"{META_FILE}: bad architecture ({exc})") from None
-    if config.n_outputs != domain.N_OUTPUTS:
-        raise _refuse(d, f"architecture has {config.n_outputs} outputs; this code uses "
-                         f"{domain.N_OUTPUTS}")
     state = _read_state(d, fname)
     model = Ensemble(config)
     expected = {k: v.shape for k, v in model.state_dict().items()}

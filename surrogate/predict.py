@@ -2,7 +2,8 @@
 
 The ensemble's prediction is the geometric mean of its members (the mean of their log
 indicators; each member's "max" component is the largest of its x, y and z, as in the
-full solver: ``domain.max_of_components``); its spread, the standard deviation of the
+full solver: ``domain.complete_outputs``, whether the network predicts "max" columns of
+its own, which are then not read, or only x, y and z); its spread, the standard deviation of the
 members' ln values, is a relative uncertainty (0.02 = about 2 %). ``in_domain`` is True
 only when the continuous inputs are inside the training box, the vehicle and tyre contact
 are the ones trained on, and the largest spread over all 184 outputs is below the
@@ -136,10 +137,10 @@ class SurrogateModel:
     # -- arrays ------------------------------------------------------------------------
     def log_members(self, shape_idx: np.ndarray, cont: np.ndarray) -> np.ndarray:
         """ln of the indicators (m/s) of every member, (members, n, 184); each member's
-        "max" columns are the largest of its x, y and z (domain.max_of_components)."""
+        "max" columns are the largest of its x, y and z (domain.complete_outputs)."""
         x = torch.from_numpy(domain.features(shape_idx, cont, np.float32, self.features))
         with torch.inference_mode():
-            return domain.max_of_components(self.ensemble.log_outputs(x).numpy())
+            return domain.complete_outputs(self.ensemble.log_outputs(x).numpy())
 
     def predict_arrays(self, shape_idx, cont, *, vehicle_ok=None) -> Prediction:
         """Prediction for (shape index (n,), continuous SI inputs (n, 4)) as arrays."""
@@ -156,7 +157,7 @@ class SurrogateModel:
         spread = np.empty((n, domain.N_OUTPUTS), dtype=np.float32)
         if n <= NUMPY_ROWS:
             x = domain.features(shape_idx, cont, np.float32, self.features)
-            _mean_spread(domain.max_of_components(self._net.forward_numpy(x)), mean, spread)
+            _mean_spread(domain.complete_outputs(self._net.forward_numpy(x)), mean, spread)
         else:
             with torch.inference_mode(), _torch_threads(self.threads):
                 # blocks of rows small enough for the features and the activations to stay
@@ -165,7 +166,7 @@ class SurrogateModel:
                     rows = slice(a, a + CHUNK_ROWS)
                     x = domain.features(shape_idx[rows], cont[rows], np.float32,
                                         self.features)
-                    logs = domain.max_of_components(self._net(torch.from_numpy(x)).numpy())
+                    logs = domain.complete_outputs(self._net(torch.from_numpy(x)).numpy())
                     _mean_spread(logs, mean[rows], spread[rows])
         value = np.exp(mean, dtype=np.float64)
         in_box = domain.in_box(cont, self.bounds)

@@ -110,7 +110,8 @@ def fit(x_train: np.ndarray, y_train: np.ndarray, x_val: np.ndarray, y_val: np.n
         state_file: str | Path | None = None, state_every_s: float = 60.0,
         on_resume: Callable[[int], None] | None = None) -> tuple[Ensemble, dict]:
     """Train an ensemble on raw features ``x`` (n, n_features(config.features)) and ln
-    outputs ``y`` (n, 184).
+    outputs ``y`` (n, 184); the network learns the columns of ``config.outputs``
+    (``domain.NETWORK_OUTPUTS``: all 184, or the 138 x, y and z ones).
 
     Early stopping looks at ``(x_val, y_val)`` only. Returns (model in eval mode, history).
 
@@ -122,6 +123,12 @@ def fit(x_train: np.ndarray, y_train: np.ndarray, x_val: np.ndarray, y_val: np.n
     if len(x_train) < 2 or len(x_val) < 1:
         raise InputError(f"training needs >= 2 training and >= 1 validation scenarios; got "
                          f"{len(x_train)} and {len(x_val)}")
+    for name, y in (("y_train", y_train), ("y_val", y_val)):
+        if np.ndim(y) != 2 or np.shape(y)[1] != domain.N_OUTPUTS:
+            raise InputError(f"{name} has shape {np.shape(y)}; expected (n, "
+                             f"{domain.N_OUTPUTS}): the ln outputs of domain.OUTPUT_COLUMNS")
+    cols = domain.NETWORK_OUTPUTS[config.outputs]
+    y_train, y_val = np.asarray(y_train)[:, cols], np.asarray(y_val)[:, cols]
     old_threads = torch.get_num_threads()
     old_det = torch.are_deterministic_algorithms_enabled()
     if config.threads:
@@ -369,7 +376,8 @@ def _fit(x_train, y_train, x_val, y_val, config, bounds, progress, state_file=No
     bs = min(config.batch_size, len(xt))
     if config.column_weights is not None and len(config.column_weights) != y_train.shape[1]:
         raise InputError(f"column_weights has {len(config.column_weights)} entries; the "
-                         f"training set has {y_train.shape[1]} outputs")
+                         f"network has {y_train.shape[1]} outputs (outputs = "
+                         f"{config.outputs!r})")
     loss_of = _loss_function(
         config.loss, torch.as_tensor(y_std, dtype=torch.float32),
         None if config.column_weights is None
@@ -497,11 +505,12 @@ def held_out_meta(ens: Ensemble, meta: dict, shape_idx, cont, y, va, te, *,
     ``spread_quantile`` of the validation scenarios' largest spread), the calibrated
     interval (validation) and the test metrics. Returns a copy of ``meta`` with them."""
     meta = copy.deepcopy(meta)
-    val_spread = SurrogateModel(ens, meta | {"spread_threshold": math.inf}).predict_arrays(
-        shape_idx[va], cont[va]).spread.max(axis=1)
-    meta["spread_threshold"] = float(spread_factor * np.quantile(val_spread, spread_quantile))
-    meta["interval"] = interval_calibration(SurrogateModel(ens, meta), shape_idx[va], cont[va],
-                                            y[va], level)
+    # the threshold only sets in_domain; values and spreads do not depend on it
+    val = SurrogateModel(ens, meta | {"spread_threshold": math.inf}).predict_arrays(
+        shape_idx[va], cont[va])
+    meta["spread_threshold"] = float(spread_factor * np.quantile(val.spread.max(axis=1),
+                                                                 spread_quantile))
+    meta["interval"] = interval_from_prediction(val, y[va], level)
     if len(te):
         pred = SurrogateModel(ens, meta).predict_arrays(shape_idx[te], cont[te])
         summary = error_summary(y[te], pred.value_m_s)
@@ -522,7 +531,13 @@ def interval_calibration(model: SurrogateModel, shape_idx, cont, y, level: float
     spread of the given scenarios, which must be ones the network never trained on (the
     validation split). value x exp(+-factor x spread) then holds the full solver's value
     with probability ``level`` for a scenario drawn like them."""
-    pred = model.predict_arrays(shape_idx, cont)
+    return interval_from_prediction(model.predict_arrays(shape_idx, cont), y, level)
+
+
+def interval_from_prediction(pred, y, level: float) -> dict:
+    """:func:`interval_calibration` from the model's prediction ``pred``
+    (``SurrogateModel.predict_arrays``) of the scenarios whose full-solver values are
+    ``y`` (n, 184, m/s)."""
     err = np.abs(np.log(pred.value_m_s / y))
     factor = conformal_factor(err, pred.spread, level)
     doc = {"level": float(level), "calibrated_on": "validation", "n_scenarios": int(len(y)),
@@ -630,7 +645,8 @@ def train_dir(data: str | Path, out: str | Path, config: TrainConfig | None = No
         weights, source = validation_column_weights(load_model(column_weights_from), df,
                                                     config)
         source["model"] = str(column_weights_from)
-        config = replace(config, column_weights=weights)
+        cols = domain.NETWORK_OUTPUTS[config.outputs]   # those the network learns
+        config = replace(config, column_weights=tuple(np.asarray(weights)[cols]))
     model, meta = train(df, config, progress=progress, state_file=state_file,
                         on_resume=on_resume)
     meta = copy.deepcopy(meta)

@@ -524,7 +524,7 @@ def test_column_weights_multiply_each_outputs_error_and_move_the_fit_where_they_
         err[wa] = (float(np.median(e[:, :half])), float(np.median(e[:, half:])))
     assert err[10.0][0] < 0.6 * err[10.0][1] and err[0.1][1] < 0.6 * err[0.1][0], err
     assert err[10.0][0] < err[1.0][0] and err[0.1][1] < err[1.0][1], err
-    with pytest.raises(InputError, match="column_weights has 3 entries; the training set has "
+    with pytest.raises(InputError, match="column_weights has 3 entries; the network has "
                                          "184 outputs"):
         fit(x[tr], y[tr], x[va], y[va], replace(base, column_weights=(1, 2, 3)))
 
@@ -924,3 +924,78 @@ def test_output_block_names_its_columns():
         for comp in domain.OUT_COMPONENTS:
             names = domain.OUTPUT_COLUMNS[domain.output_block(ind, comp)]
             assert names == tuple(f"{ind}_{comp}_{int(d):02d}m" for d in domain.DISTANCES)
+
+
+def test_a_components_network_learns_x_y_z_only_and_its_max_is_their_largest(
+        toy_set, trained, tmp_path):
+    """``outputs="components"``: the network has the 138 x, y, z outputs, the "max"
+    columns of the training set never reach the loss, and the prediction's "max" is the
+    members' largest component, as for an "all" network; its checkpoint (format 4)
+    round-trips, and an architecture whose outputs and width disagree is refused."""
+    from dataclasses import replace
+
+    df = load_dataset(toy_set)
+    s, c, y = arrays(df)
+    x = domain.features(s, c)
+    logy = np.log(y)
+    parts = split_frame(df, TINY)
+    tr, va = parts["train"], parts["val"]
+    cfg = replace(TINY, outputs="components")
+    ens, _ = fit(x[tr], logy[tr], x[va], logy[va], cfg)
+    assert ens.config.n_outputs == domain.N_COMPONENT_OUTPUTS == 138
+    assert ens.weights[-1].shape[-1] == 138 and ens.y_mean.shape == (138,)
+    # the "max" columns do not enter: garbage there gives the same weights bit for bit ...
+    garbage = logy.copy()
+    garbage[:, domain.MAX_J] = np.random.default_rng(0).normal(size=(len(y), 46))
+    same, _ = fit(x[tr], garbage[tr], x[va], garbage[va], cfg)
+    assert all(torch.equal(a, b) for a, b in zip(ens.parameters(), same.parameters(),
+                                                 strict=True))
+    # ... while an "all" network trains on them (the check can fail)
+    full, _ = fit(x[tr], logy[tr], x[va], logy[va], TINY)
+    other, _ = fit(x[tr], garbage[tr], x[va], garbage[va], TINY)
+    assert not torch.equal(full.weights[0], other.weights[0])
+    # the network's outputs are the prediction's x, y, z; its "max" their largest
+    model, meta = train(df, cfg)
+    rows = slice(0, 40)
+    xt = torch.from_numpy(domain.features(s[rows], c[rows], np.float32))
+    with torch.no_grad():
+        raw = model.ensemble.log_outputs(xt).numpy()       # (members, 40, 138)
+    members = model.log_members(s[rows], c[rows])
+    assert members.shape == (2, 40, domain.N_OUTPUTS)
+    np.testing.assert_array_equal(members[..., domain.COMPONENT_J], raw)
+    for ind in domain.INDICATORS:
+        comps = np.stack([members[..., domain.output_block(ind, k)] for k in domain.COMPONENTS])
+        np.testing.assert_array_equal(members[..., domain.output_block(ind, "max")],
+                                      comps.max(axis=0))
+    for n in (1, 40):   # the numpy and the torch pass
+        np.testing.assert_allclose(np.log(model.predict_arrays(s[:n], c[:n]).value_m_s),
+                                   members[:, :n].mean(axis=0), rtol=0, atol=2e-5)
+    assert meta["metrics"]["test"]["n_scenarios"] > 0
+    assert len(meta["metrics"]["test"]["per_output"]["median"]) == domain.N_OUTPUTS
+    assert len(meta["interval"]["factor"]) == domain.N_OUTPUTS
+    assert meta["train_config"]["outputs"] == "components"
+    assert "outputs" not in TINY.to_json()   # older records compare equal
+    # checkpoint
+    out = save_checkpoint(model.ensemble, tmp_path / "components", meta, weights_format="torch")
+    m = json.loads((out / META_FILE).read_text())
+    assert m["format_version"] == FORMAT_VERSION == 4
+    assert m["architecture"]["outputs"] == "components" and m["architecture"]["n_outputs"] == 138
+    loaded = load_model(out)
+    a, b = model.predict_arrays(s, c), loaded.predict_arrays(s, c)
+    assert np.array_equal(a.value_m_s, b.value_m_s) and np.array_equal(a.spread, b.spread)
+    for arch, why in (({"outputs": "all"}, "n_outputs = 138 does not match outputs = 'all'"),
+                      ({"outputs": "maxima"}, "outputs = 'maxima' is not known")):
+        (out / META_FILE).write_text(json.dumps(m | {"architecture": m["architecture"] | arch}))
+        with pytest.raises(InputError, match=why):
+            load_model(out)
+    # the weights of an earlier model's validation errors: one per network output
+    _, src_model, _ = trained
+    src = save_checkpoint(src_model.ensemble, tmp_path / "src", src_model.meta)
+    wdir = train_dir(toy_set, tmp_path / "weighted", replace(cfg, seed=SMALL.seed),
+                     column_weights_from=src)
+    assert len(json.loads((wdir / META_FILE).read_text())["train_config"]
+               ["column_weights"]) == 138
+    with pytest.raises(InputError, match="outputs = 'maxima' is not known"):
+        TrainConfig(outputs="maxima")
+    with pytest.raises(InputError, match=r"y_train has shape \(10, 138\)"):
+        fit(x[:10], logy[:10, domain.COMPONENT_J], x[10:20], logy[10:20], cfg)
