@@ -237,12 +237,18 @@ def test_cli_dataset_train_evaluate(tmp_path, capsys):
             assert 0 < len(rows) <= (3 if name == "shape" else 8)
             assert min(r["n_scenarios"] for r in rows) >= 1
             assert sum(r["n_scenarios"] for r in rows) == doc["n_test"]
-    w = tmp_path / "w"  # the loss weighted by the first model's validation errors
+    w = tmp_path / "w"  # the loss weighted by the first model's validation errors, for a
+    #                     network of the x, y, z outputs only (one weight each)
     assert main(["train", "--data", str(d), "--out", str(w), "--hidden", "16,16",
                  "--members", "2", "--epochs", "3", "--quiet", "--column-weights-from",
-                 str(m)]) == 0
-    weights = json.loads((w / "meta.json").read_text())["train_config"]["column_weights"]
-    assert len(weights) == 184 and np.isclose(np.mean(weights), 1.0) and np.std(weights) > 0
+                 str(m), "--outputs", "components"]) == 0
+    wmeta = json.loads((w / "meta.json").read_text())
+    weights = wmeta["train_config"]["column_weights"]
+    assert len(weights) == 138 and np.isclose(np.mean(weights), 1.0) and np.std(weights) > 0
+    assert wmeta["architecture"]["outputs"] == "components"
+    assert main(["evaluate", "--model", str(w), "--data", str(d), "--out", str(tmp_path / "we"),
+                 "--gp-max-train", "40"]) == 0
+    assert len(json.loads((tmp_path / "we" / "errors.json").read_text())["rows"]) == 3 * 184
     capsys.readouterr()
     assert main(["train", "--data", str(d), "--out", str(w), "--column-weights-from",
                  str(tmp_path / "no-model")]) == 2
