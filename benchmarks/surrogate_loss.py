@@ -23,6 +23,9 @@ x, y and z (``domain.complete_outputs``), as in ``surrogate.predict``:
              l1-deep-modal with the 138 x, y, z outputs only (``--outputs components``):
              predictions read "max" as the largest component, so a network's own "max"
              outputs are never used; does training them cost the others accuracy?
+    l1-deep80-modal
+             l1-deep-modal with 5 x 80: ten such members have about the multiply-adds of
+             five of 5 x 128 (the prediction-time budget of a larger ensemble)
     curve    l1 on 1/8, 1/4 and 1/2 of the training rows (validation and test unchanged),
              with l1 on all of them: the data-scaling exponent
 
@@ -57,6 +60,7 @@ RUNS = {
     "l1-deep-modal": {"loss": "l1", "hidden": (128, 128, 128, 128, 128), "features": "modal"},
     "l1-deep-modal-components": {"loss": "l1", "hidden": (128, 128, 128, 128, 128),
                                  "features": "modal", "outputs": "components"},
+    "l1-deep80-modal": {"loss": "l1", "hidden": (80, 80, 80, 80, 80), "features": "modal"},
 }
 CURVE_FRACTIONS = (0.125, 0.25, 0.5)
 
