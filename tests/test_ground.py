@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 import pytest
+import scipy.linalg
 import scipy.sparse as sp
 import scipy.sparse.linalg as sla
 
@@ -195,7 +196,10 @@ def test_total_mass(mesh, mass):
     assert ones.ravel() @ (M @ ones.ravel()) == pytest.approx(total, rel=1e-12)
     if mass == "lumped":
         assert abs(M - sp.diags(M.diagonal())).max() == 0.0
-    assert sla.eigsh(M, k=1, which="SA", return_eigenvectors=False)[0] > 0
+    # positive definite: a dense Cholesky factor exists (3,465 dofs; eigsh(which="SA")
+    # iterated from a random start and once did not converge within ARPACK's limit)
+    factor = scipy.linalg.cholesky(M.toarray(), lower=True)
+    assert np.all(np.diag(factor) > 0)
 
 
 def test_element_matrices_symmetric_psd():
