@@ -25,20 +25,20 @@ import numpy as np
 from surrogate import domain
 from surrogate.dataset import arrays, load_dataset
 from surrogate.evaluate import TARGET_MEDIAN
-from surrogate.metrics import relative_error
+from surrogate.metrics import error_summary
 from surrogate.predict import load_model
 from surrogate.train import split_labels
 
-Z_J = np.flatnonzero(["_z_" in c for c in domain.OUTPUT_COLUMNS])   # 46 columns
+Z_J = domain.component_j("z")
 
 
 def figures(y: np.ndarray, logs: np.ndarray) -> dict:
     """Error figures of the ensemble whose members' ln values are ``logs``
     (members, n, 184) against the full solver's ``y`` (n, 184, m/s)."""
-    err = relative_error(y, np.exp(logs.mean(axis=0).astype(np.float64)))
-    med, p95 = np.median(err, axis=0), np.quantile(err, 0.95, axis=0)
-    return {"members": int(len(logs)), "overall_median": float(np.median(err)),
-            "worst_median": float(med.max()), "worst_p95": float(p95.max()),
+    summary = error_summary(y, np.exp(logs.mean(axis=0).astype(np.float64)))
+    med = np.array([summary["median"][c] for c in domain.OUTPUT_COLUMNS])
+    return {"members": int(len(logs)),
+            **{k: summary[k] for k in ("overall_median", "worst_median", "worst_p95")},
             "cells_at_target": int((med <= TARGET_MEDIAN).sum()),
             "max_mean_median": float(med[domain.MAX_J].mean()),
             "z_mean_median": float(med[Z_J].mean())}

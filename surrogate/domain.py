@@ -60,17 +60,6 @@ def output_columns() -> list[str]:
 
 
 OUTPUT_COLUMNS = tuple(output_columns())
-# the 46 "max" columns, and the 138 x, y and z ones (in OUTPUT_COLUMNS order) that a set
-# stores (format 3) and a "components" network predicts; "max" is the largest of them
-MAX_J = np.flatnonzero([c.rsplit("_", 2)[-2] == "max" for c in OUTPUT_COLUMNS])
-COMPONENT_J = np.setdiff1d(np.arange(N_OUTPUTS), MAX_J)
-MAX_COLUMNS = tuple(OUTPUT_COLUMNS[j] for j in MAX_J)
-COMPONENT_COLUMNS = tuple(OUTPUT_COLUMNS[j] for j in COMPONENT_J)
-N_COMPONENT_OUTPUTS = len(COMPONENT_J)
-# what a network may predict (ModelConfig.outputs, TrainConfig.outputs): all 184 columns,
-# or the 138 x, y, z ones
-NETWORK_OUTPUTS = {"all": np.arange(N_OUTPUTS), "components": COMPONENT_J}
-assert tuple(NETWORK_OUTPUTS) == config.NETWORK_OUTPUTS
 
 
 def output_block(indicator: str, component: str) -> slice:
@@ -79,6 +68,26 @@ def output_block(indicator: str, component: str) -> slice:
     j = (INDICATORS.index(indicator) * len(OUT_COMPONENTS)
          + OUT_COMPONENTS.index(component)) * n_d
     return slice(j, j + n_d)
+
+
+def component_j(component: str) -> np.ndarray:
+    """Positions in :data:`OUTPUT_COLUMNS` of ``component``'s columns, both indicators
+    (46: 2 x 23 distances)."""
+    return np.concatenate([np.arange(N_OUTPUTS)[output_block(ind, component)]
+                           for ind in INDICATORS])
+
+
+# the 46 "max" columns, and the 138 x, y and z ones (in OUTPUT_COLUMNS order) that a set
+# stores (format 3) and a "components" network predicts; "max" is the largest of them
+MAX_J = component_j("max")
+COMPONENT_J = np.setdiff1d(np.arange(N_OUTPUTS), MAX_J)
+MAX_COLUMNS = tuple(OUTPUT_COLUMNS[j] for j in MAX_J)
+COMPONENT_COLUMNS = tuple(OUTPUT_COLUMNS[j] for j in COMPONENT_J)
+N_COMPONENT_OUTPUTS = len(COMPONENT_J)
+# what a network may predict (ModelConfig.outputs, TrainConfig.outputs): all 184 columns,
+# or the 138 x, y, z ones
+NETWORK_OUTPUTS = {"all": np.arange(N_OUTPUTS), "components": COMPONENT_J}
+assert tuple(NETWORK_OUTPUTS) == config.NETWORK_OUTPUTS
 
 
 def max_of_components(logs: np.ndarray) -> np.ndarray:

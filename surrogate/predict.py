@@ -3,12 +3,12 @@
 The ensemble's prediction is the geometric mean of its members (the mean of their log
 indicators; each member's "max" component is the largest of its x, y and z, as in the
 full solver: ``domain.complete_outputs``, whether the network predicts "max" columns of
-its own, which are then not read, or only x, y and z); its spread, the standard deviation of the
-members' ln values, is a relative uncertainty (0.02 = about 2 %). ``in_domain`` is True
-only when the continuous inputs are inside the training box, the vehicle and tyre contact
-are the ones trained on, and the largest spread over all 184 outputs is below the
-threshold stored in the checkpoint (``spread_threshold``, set from the validation split
-at training time). Outside it the caller should fall back to the full solver
+its own, which are then not read, or only x, y and z); its spread, the standard
+deviation of the members' ln values, is a relative uncertainty (0.02 = about 2 %).
+``in_domain`` is True only when the continuous inputs are inside the training box, the
+vehicle and tyre contact are the ones trained on, and the largest spread over all 184
+outputs is below the threshold stored in the checkpoint (``spread_threshold``, set from
+the validation split at training time). Outside it the caller should fall back to the full solver
 (``highfi.run``).
 
 The spread of five members is not itself a calibrated error bar (on the ducarne2017 test
