@@ -226,6 +226,13 @@ def cmd_calibrate(args) -> int:
     return 0
 
 
+def cmd_pool(args) -> int:
+    from surrogate.pool import pool_dir
+
+    pool_dir(args.models, args.data, args.out)
+    return 0
+
+
 def cmd_retrain(args) -> int:
     from surrogate.retrain import retrain
 
@@ -300,6 +307,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--level", type=float, default=0.95,
                    help="probability that the interval holds the full solver's value (0.95)")
     p.set_defaults(func=cmd_calibrate)
+
+    p = sub.add_parser("pool", help="one checkpoint of the members of several ensembles "
+                       "trained on the same set and split (same features and widths): "
+                       "held-out figures computed again for the pooled ensemble")
+    p.add_argument("models", type=Path, nargs="+", metavar="MODEL",
+                   help="checkpoint directories (at least two; the first's output scaling "
+                   "and training settings are kept)")
+    p.add_argument("--data", type=Path, required=True, help="their training set")
+    p.add_argument("--out", type=Path, required=True,
+                   help="checkpoint directory (written atomically; may be one of MODEL)")
+    p.set_defaults(func=cmd_pool)
 
     p = sub.add_parser("retrain", help="new soil end to end: Green's functions, training "
                        "set, training, evaluation, registration (resumable)")

@@ -174,17 +174,25 @@ class Ensemble(nn.Module):
         return self(x) * self.y_std + self.y_mean
 
     def folded(self) -> FoldedEnsemble:
-        """The same function as :meth:`log_outputs` for prediction: the input scaling folded
-        into the first layer's weights and bias, the output standardisation into the
-        last's (in float64, then rounded to float32), detached plain tensors."""
+        """The same function as :meth:`log_outputs` for prediction, on the x, y and z
+        columns only (:data:`surrogate.domain.COMPONENT_COLUMNS`, 138): the input scaling
+        folded into the first layer's weights and bias, the output standardisation into the
+        last's (in float64, then rounded to float32), detached plain tensors. An "all"
+        network's 46 "max" columns are dropped from its last layer: the prediction's "max"
+        is the largest component (:func:`surrogate.domain.complete_outputs`), so they would
+        never be read (a quarter of the last layer's work)."""
         ws = [w.detach().double() for w in self.weights]
         bs = [b.detach().double() for b in self.biases]
+        std, mean = self.y_std.double(), self.y_mean.double()
+        if self.config.outputs == "all":
+            keep = torch.from_numpy(domain.COMPONENT_J)
+            ws[-1], bs[-1] = ws[-1][..., keep], bs[-1][..., keep]
+            std, mean = std[keep], mean[keep]
         # 2 (x - lo) / (hi - lo) - 1 = x * s + t
         s = 2 / (self.x_hi.double() - self.x_lo.double())
         t = -self.x_lo.double() * s - 1
         bs[0] = bs[0] + torch.einsum("a,mab->mb", t, ws[0]).unsqueeze(1)
         ws[0] = ws[0] * s[:, None]
-        std, mean = self.y_std.double(), self.y_mean.double()
         ws[-1] = ws[-1] * std
         bs[-1] = bs[-1] * std + mean
         return FoldedEnsemble(tuple(w.float().contiguous() for w in ws),
@@ -195,7 +203,8 @@ class Ensemble(nn.Module):
 @dataclass(frozen=True)
 class FoldedEnsemble:
     """An :class:`Ensemble` reduced to its layers for prediction (:meth:`Ensemble.folded`):
-    raw features (n, n_features) -> ln of the indicators in m/s (members, n, n_outputs).
+    raw features (n, n_features) -> ln of the x, y and z indicators in m/s (members, n,
+    138, :data:`surrogate.domain.COMPONENT_COLUMNS` order).
     One ``baddbmm`` per layer and the activation between them, without the module
     machinery (which costs more than the arithmetic for one scenario); or the same in
     numpy (:meth:`forward_numpy`), for a few rows."""

@@ -37,10 +37,18 @@ from surrogate import domain
 from surrogate.model import Ensemble, load_checkpoint, resolve_model_path
 
 N_D = len(domain.DISTANCES)
-CHUNK_ROWS = 1024  # rows per forward pass in batched prediction
-NUMPY_ROWS = 4     # up to this many rows, the network's pass in numpy (FoldedEnsemble.
-#                    forward_numpy: faster than torch for up to 4 rows, slower from 8)
+CHUNK_ROWS = 512       # rows per forward pass in batched prediction
+FEATURE_ROWS = 16_384  # rows whose input features are computed at once (numpy) before
+#                        their forward passes (torch only, no numpy call in between)
+NUMPY_ROWS = 4         # up to this many rows, the network's pass in numpy (FoldedEnsemble.
+#                        forward_numpy: faster than torch for up to 4 rows, slower from 8)
 N_C = len(domain.OUT_COMPONENTS)
+N_I = len(domain.INDICATORS)
+# the layout _torch_mean_spread relies on: 184 = indicator x (x, y, z, max) x distance,
+# and the network's 138 = indicator x (x, y, z) x distance
+_LAYOUT = np.arange(domain.N_OUTPUTS).reshape(N_I, N_C, N_D)
+assert np.array_equal(_LAYOUT[:, :N_C - 1].ravel(), domain.COMPONENT_J)
+assert np.array_equal(_LAYOUT[:, N_C - 1].ravel(), domain.MAX_J)
 
 
 @dataclass(frozen=True)
@@ -89,6 +97,29 @@ def _mean_spread(logs: np.ndarray, mean: np.ndarray, spread: np.ndarray) -> None
     np.add.reduce(logs, axis=0, out=spread)
     spread *= inv_members
     np.sqrt(spread, out=spread)
+
+
+def _torch_mean_spread(logs: torch.Tensor, mean: torch.Tensor, spread: torch.Tensor) -> None:
+    """:func:`_mean_spread` of the folded network's output ``logs`` (members, k, 138), in
+    torch: each member's "max" the largest of its x, y and z (as
+    :func:`surrogate.domain.complete_outputs`), then the members' mean and standard
+    deviation written to ``mean`` and ``spread`` (k, 184). Kept in torch so that a
+    batch's forward passes run without numpy calls in between: on 20,000 scenarios,
+    ``predict_arrays`` of 10 members went from 30,200 to 32,500 per s on the quiet 2-core
+    machine and from 16,700 to 27,200 per s while another process kept a core busy
+    (5 members: 59,100 to 59,900 and 29,500 to 42,100), against blocks of 1,024 rows
+    whose features and "max" were computed in numpy in between."""
+    m, k = logs.shape[:2]
+    comps = logs.view(m, k, N_I, N_C - 1, N_D)
+    full = torch.empty(m, k, N_I, N_C, N_D)
+    full[:, :, :, :N_C - 1] = comps
+    torch.amax(comps, dim=3, out=full[:, :, :, N_C - 1])
+    full = full.view(m, k, domain.N_OUTPUTS)
+    torch.mean(full, 0, out=mean)
+    full -= mean
+    full.mul_(full)
+    torch.mean(full, 0, out=spread)
+    spread.sqrt_()
 
 
 class SurrogateModel:
@@ -159,15 +190,18 @@ class SurrogateModel:
             x = domain.features(shape_idx, cont, np.float32, self.features)
             _mean_spread(domain.complete_outputs(self._net.forward_numpy(x)), mean, spread)
         else:
-            with torch.inference_mode(), _torch_threads(self.threads):
-                # blocks of rows small enough for the features and the activations to stay
-                # in cache
-                for a in range(0, n, CHUNK_ROWS):
-                    rows = slice(a, a + CHUNK_ROWS)
-                    x = domain.features(shape_idx[rows], cont[rows], np.float32,
-                                        self.features)
-                    logs = domain.complete_outputs(self._net(torch.from_numpy(x)).numpy())
-                    _mean_spread(logs, mean[rows], spread[rows])
+            mean_t, spread_t = torch.from_numpy(mean), torch.from_numpy(spread)
+            for a in range(0, n, FEATURE_ROWS):
+                rows = slice(a, a + FEATURE_ROWS)
+                x = torch.from_numpy(domain.features(shape_idx[rows], cont[rows], np.float32,
+                                                     self.features))
+                # blocks of rows small enough for the activations to stay in cache
+                end = a + len(x)
+                with torch.inference_mode(), _torch_threads(self.threads):
+                    for b in range(a, end, CHUNK_ROWS):
+                        block = slice(b, min(b + CHUNK_ROWS, end))
+                        _torch_mean_spread(self._net(x[b - a:block.stop - a]), mean_t[block],
+                                           spread_t[block])
         value = np.exp(mean, dtype=np.float64)
         in_box = domain.in_box(cont, self.bounds)
         ok = in_box & (spread.max(axis=1) <= self.spread_threshold)

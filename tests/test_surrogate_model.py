@@ -170,23 +170,29 @@ def test_folded_ensemble_equals_the_module():
     """The prediction path's ensemble (input scaling and output standardisation folded into
     the first and last layers, no module dispatch), in torch and in numpy (the pass for a
     few rows), against the module's own forward pass, for each activation, with scalers far
-    from the identity."""
+    from the identity. It gives the x, y and z columns only: an "all" network's "max"
+    columns (never read: the prediction's "max" is the largest component) are dropped."""
     from surrogate.model import ACTIVATIONS, Ensemble, ModelConfig
 
     rng = np.random.default_rng(5)
     x = torch.as_tensor(rng.uniform(-4, 3, (300, domain.N_FEATURES)), dtype=torch.float32)
-    for act, hidden in [(a, (48, 32)) for a in ACTIVATIONS] + [("silu", ())]:
+    cases = ([(a, (48, 32), "all") for a in ACTIVATIONS] + [("silu", (), "all")]
+             + [("silu", (40,), "components")])
+    for act, hidden, outputs in cases:
         torch.manual_seed(1)
-        ens = Ensemble(ModelConfig(hidden=hidden, n_members=3, activation=act)).eval()
+        ens = Ensemble(ModelConfig(hidden=hidden, n_members=3, activation=act,
+                                   outputs=outputs)).eval()
+        n_out = ens.config.n_outputs
         lo = rng.uniform(-4, -1, domain.N_FEATURES)
         ens.set_scalers(lo, lo + rng.uniform(0.5, 6, domain.N_FEATURES),
-                        rng.uniform(-18, -8, domain.N_OUTPUTS),
-                        rng.uniform(0.2, 3, domain.N_OUTPUTS))
+                        rng.uniform(-18, -8, n_out), rng.uniform(0.2, 3, n_out))
         with torch.inference_mode():
             ref = ens.log_outputs(x).numpy()
             got = ens.folded()(x).numpy()
+        if outputs == "all":
+            ref = ref[..., domain.COMPONENT_J]
         in_numpy = ens.folded().forward_numpy(x.numpy())
-        assert got.shape == ref.shape == in_numpy.shape == (3, 300, domain.N_OUTPUTS)
+        assert got.shape == ref.shape == in_numpy.shape == (3, 300, domain.N_COMPONENT_OUTPUTS)
         assert in_numpy.dtype == np.float32
         # float32 rounding of ln values of about 10-20 (one ulp ~ 1e-6)
         np.testing.assert_allclose(got, ref, rtol=0, atol=2e-5)

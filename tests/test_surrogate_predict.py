@@ -9,6 +9,7 @@ import os
 import shutil
 import subprocess
 import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -48,7 +49,8 @@ def model(model_dir):
 
 # ----------------------------------------------------------------------------- predict
 
-def test_batched_equals_one_by_one(model):
+def test_batched_equals_one_by_one(model, monkeypatch):
+    import surrogate.predict as predict_module
     from surrogate.predict import CHUNK_ROWS
 
     n = CHUNK_ROWS + 6  # two blocks of rows, the second a short one; shapes mixed
@@ -60,7 +62,7 @@ def test_batched_equals_one_by_one(model):
     for b, s in zip((batch[i] for i in rows), single, strict=True):
         assert b.scenario == s.scenario and b.in_domain == s.in_domain
         for c in ("x", "y", "z", "max"):
-            # one float32 pass over 1,024 rows or over 1: equal to the float32 rounding of
+            # one float32 pass over 512 rows or over 1: equal to the float32 rounding of
             # the ln outputs (|ln y| ~ 17, one ulp ~ 2e-6), i.e. a few ulps
             np.testing.assert_allclose(b.ppv_m_s[c], s.ppv_m_s[c], rtol=1e-5, atol=0)
             np.testing.assert_allclose(b.kbf_max_m_s[c], s.kbf_max_m_s[c], rtol=1e-5, atol=0)
@@ -82,6 +84,15 @@ def test_batched_equals_one_by_one(model):
     np.testing.assert_array_equal(pred.value_m_s, arrays.value_m_s)
     np.testing.assert_array_equal(pred.spread, arrays.spread)
     assert model.predict_with_arrays([]) == ([], None)
+    # blocks of features (computed at once) that do not line up with the blocks of rows
+    monkeypatch.setattr(predict_module, "FEATURE_ROWS", 200)
+    monkeypatch.setattr(predict_module, "CHUNK_ROWS", 64)
+    with warnings.catch_warnings():   # torch warns when it resizes an output it was given
+        warnings.simplefilter("error")
+        again = model.predict_arrays(*_inputs(scenarios))
+    np.testing.assert_allclose(np.log(again.value_m_s), members.mean(axis=0), rtol=0,
+                               atol=2e-5)
+    np.testing.assert_allclose(again.spread, members.std(axis=0), rtol=0, atol=2e-5)
 
 
 def test_result_document(model):
@@ -250,6 +261,16 @@ def test_cli_dataset_train_evaluate(tmp_path, capsys):
                  "--gp-max-train", "40"]) == 0
     assert len(json.loads((tmp_path / "we" / "errors.json").read_text())["rows"]) == 3 * 184
     capsys.readouterr()
+    pooled = tmp_path / "pooled"   # the two ensembles as one of four members
+    assert main(["pool", str(m), str(w), "--data", str(d), "--out", str(pooled)]) == 0
+    assert "4 members (components outputs) from 2 checkpoints" in capsys.readouterr().out
+    pmeta = json.loads((pooled / "meta.json").read_text())
+    assert [s["path"] for s in pmeta["pooled_from"]] == [str(m), str(w)]
+    assert pmeta["architecture"]["n_members"] == 4 and pmeta["metrics"]["test"]["n_scenarios"]
+    assert main(["predict", *FLAGS, "--model", str(pooled), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["source"] == "surrogate"
+    assert main(["pool", str(m), "--data", str(d), "--out", str(pooled)]) == 2
+    assert "pooling needs at least two checkpoint directories" in capsys.readouterr().err
     assert main(["train", "--data", str(d), "--out", str(w), "--column-weights-from",
                  str(tmp_path / "no-model")]) == 2
     err = capsys.readouterr().err   # the message alone: no epoch bar drawn above it
