@@ -29,7 +29,7 @@ x, y and z (``domain.complete_outputs``), as in ``surrogate.predict``:
     curve    l1 on 1/8, 1/4 and 1/2 of the training rows (validation and test unchanged),
              with l1 on all of them: the data-scaling exponent
 
-One member is not the ensemble: the registered 5-member ensemble is better by about a
+One member is not the ensemble: a 5-member ensemble of the same recipe is better by about a
 tenth (docs/surrogate.md). About 2 min per run on one core for the 32,768 set (4 x 256:
 4 min).
 """

@@ -3,7 +3,7 @@
 Run: python benchmarks/training_state.py [--data DIR] [--rows N] [--epochs E] [--repeat R]
                                         [--threads T]
 
-Trains the registered architecture (5 x 128, 5 members, SiLU, L1) on the first ``--rows``
+Trains one registered training's architecture (5 x 128, 5 members, SiLU, L1) on the first ``--rows``
 scenarios of a training set for ``--epochs`` epochs, ``--repeat`` times without a state
 file and as often with one written after every epoch (``state_every_s=0``, the worst case;
 ``surrogate train`` writes at most once a minute), the two alternated, and prints the median
