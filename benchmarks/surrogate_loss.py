@@ -61,8 +61,26 @@ RUNS = {
     "l1-deep-modal-components": {"loss": "l1", "hidden": (128, 128, 128, 128, 128),
                                  "features": "modal", "outputs": "components"},
     "l1-deep80-modal": {"loss": "l1", "hidden": (80, 80, 80, 80, 80), "features": "modal"},
+    # the whole network for the near road's x and y (the worst cells): every other output
+    # weighs 1e-6 in the loss, so what these cells reach tells whether the network's
+    # capacity, shared with 126 other outputs, is what holds them back
+    "l1-deep-modal-near": {"loss": "l1", "hidden": (128, 128, 128, 128, 128),
+                           "features": "modal", "outputs": "components", "focus": "near"},
 }
 CURVE_FRACTIONS = (0.125, 0.25, 0.5)
+# the near road's x and y cells (both indicators, 2-4 m): the worst of the registered model
+NEAR_J = np.array([j for j, name in enumerate(domain.OUTPUT_COLUMNS)
+                   if name.rsplit("_", 2)[-2] in ("x", "y")
+                   and name.endswith(("_02m", "_03m", "_04m"))])
+assert len(NEAR_J) == 12, NEAR_J
+
+
+def focus_weights(focus: str) -> tuple[float, ...]:
+    """Column weights (one per "components" network output) of a run's ``focus``."""
+    if focus != "near":
+        raise ValueError(f"focus = {focus!r}; known: near")
+    w = np.where(np.isin(domain.COMPONENT_J, NEAR_J), 1.0, 1e-6)
+    return tuple(float(v) for v in w)
 
 
 def scores(ens, x, y, parts) -> dict:
@@ -76,6 +94,12 @@ def scores(ens, x, y, parts) -> dict:
             if name == "test":
                 out["test_worst_median"] = float(np.median(err, axis=0).max())
                 out["test_worst_p95"] = float(np.quantile(err, 0.95, axis=0).max())
+                near = err[:, NEAR_J]
+                out["test_near_xy_worst_median"] = float(np.median(near, axis=0).max())
+                out["test_near_xy_worst_p95"] = float(np.quantile(near, 0.95, axis=0).max())
+                out["test_near_xy_p95"] = dict(zip(
+                    (domain.OUTPUT_COLUMNS[j] for j in NEAR_J),
+                    (float(v) for v in np.quantile(near, 0.95, axis=0)), strict=True))
     return out
 
 
@@ -114,6 +138,9 @@ def main() -> None:
           f"{'worst p95':>9s} {'s':>6s}")
     results = []
     for name, change, frac in jobs:
+        change = dict(change)
+        if "focus" in change:
+            change["column_weights"] = focus_weights(change.pop("focus"))
         cfg = dataclasses.replace(base, **change)
         tr = parts["train"][:int(round(frac * len(parts["train"])))]
         if cfg.features not in xs:
@@ -129,7 +156,9 @@ def main() -> None:
         results.append(row)
         print(f"{name:28s} {100 * row['train']:6.2f}% {100 * row['val']:6.2f}% "
               f"{100 * row['test']:6.2f}% {100 * row['test_worst_median']:8.2f}% "
-              f"{100 * row['test_worst_p95']:8.1f}% {row['seconds']:6.0f}", flush=True)
+              f"{100 * row['test_worst_p95']:8.1f}% {row['seconds']:6.0f}"
+              f"   near-road x, y: worst median {100 * row['test_near_xy_worst_median']:.2f}%,"
+              f" worst p95 {100 * row['test_near_xy_worst_p95']:.1f}%", flush=True)
         if args.out:   # after every run: a long sweep stopped midway keeps what it did
             write_json(Path(args.out), doc(args, results))
     curve = sorted((r["n_train"], r["test"]) for r in results

@@ -84,9 +84,11 @@ def check_poolable(sources: Sequence[tuple[Path, Ensemble, dict]]) -> None:
             a, b = tc0.get(key, defaults[key]), tc.get(key, defaults[key])
             if a != b:
                 raise differs(f"train_config {key}", a, b)
-        for name in ("x_lo", "x_hi"):
+        for name in ("x_lo", "x_hi"):   # set by the bounds; checked in case they were not
             if not torch.equal(getattr(ens0, name), getattr(ens, name)):
-                raise differs(f"input scaling {name}", "(the first's)", "(another)")
+                raise InputError(f"models: {_describe(path, meta)} scales its inputs "
+                                 f"otherwise ({name}) than {_describe(path0, meta0)}; only "
+                                 "ensembles trained on the same rows and domain pool")
 
 
 def _output_scalers(ens: Ensemble, keep: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:

@@ -16,8 +16,8 @@ from highfi.errors import InputError
 from surrogate import domain, load_model
 from surrogate.dataset import arrays, generate, load_dataset
 from surrogate.metrics import relative_error
-from surrogate.model import Ensemble, ModelConfig, save_checkpoint
-from surrogate.pool import pool_dir, pool_ensembles
+from surrogate.model import Ensemble, ModelConfig, load_checkpoint, save_checkpoint
+from surrogate.pool import check_poolable, pool_dir, pool_ensembles
 from surrogate.toy import ToyRunner
 from surrogate.train import TrainConfig, calibrate_dir, split_frame, train
 
@@ -162,3 +162,10 @@ def test_checkpoints_that_do_not_pool_are_refused_by_name(toy, tmp_path):
     with pytest.raises(InputError, match="is not the training set of the models"):
         pool_dir([dirs["all"], dirs["components"]], other_data, tmp_path / "p", echo=None)
     assert not (tmp_path / "p").exists()
+    # inputs scaled otherwise (the bounds set the scaling, so only a doctored checkpoint)
+    a, meta_a = load_checkpoint(dirs["all"])
+    b, meta_b = load_checkpoint(dirs["components"])
+    with torch.no_grad():
+        b.x_lo += 0.1
+    with pytest.raises(InputError, match=r"scales its inputs otherwise \(x_lo\)"):
+        check_poolable([(dirs["all"], a, meta_a), (dirs["components"], b, meta_b)])
