@@ -12,7 +12,7 @@ Run: python benchmarks/surrogate_split_errors.py [--model SOIL_ID_OR_DIR]
    spread (or largest calibrated half-width) is below its q-quantile, send the rest to the
    full solver; the served scenarios' worst p95, worst median and overall median.
 
-About 30 s for the registered model and set (the prediction of about 100,000 rows).
+About 12 s for the registered model and set (the prediction of about 100,000 rows).
 """
 
 from __future__ import annotations
