@@ -3,6 +3,7 @@
 Run: python benchmarks/bench_surrogate.py [--model SOIL_ID_OR_DIR] [--repeat N] [--batch N]
                                          [--threads T] [--hidden 256,256,256,256]
                                          [--members M] [--features physics|modal]
+                                         [--heads component] [--trunk-layers K]
 
 Prints the median wall time of ``model.predict([scenario])`` (all 23 distances, PPV and
 KB_F,max, x/y/z/max, domain check and uncertainty, Result objects built) and the
@@ -14,7 +15,8 @@ with the network in torch, and prints their ratio. Targets: <= 1 ms for one scen
 of the default architecture (the cost does not depend on the weights); ``--hidden`` (and
 ``--members``) time an untrained ensemble of another architecture, to see what a wider
 or deeper one would cost before training it, ``--features`` one of another input
-feature set (with the default widths unless ``--hidden`` is given).
+feature set (with the default widths unless ``--hidden`` is given), ``--heads component``
+(and ``--trunk-layers``) one with a head each for x, y and z on a shared trunk.
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ from _common import median_time  # benchmarks/ sibling module
 from highfi.scenario import Scenario
 from surrogate import domain
 from surrogate.cli import hidden_widths
-from surrogate.config import FEATURE_SETS, TrainConfig
+from surrogate.config import FEATURE_SETS, NETWORK_HEADS, TrainConfig
 from surrogate.dataset import design
 
 
@@ -85,24 +87,33 @@ def main() -> None:
                    help=f"members of the --hidden ensemble ({TrainConfig().n_members})")
     p.add_argument("--features", choices=FEATURE_SETS, default=None,
                    help="time an untrained ensemble of this input feature set instead")
+    p.add_argument("--heads", choices=NETWORK_HEADS, default=None,
+                   help="time an untrained ensemble with these heads (x, y, z outputs only)")
+    p.add_argument("--trunk-layers", type=int, default=None,
+                   help="hidden layers the --heads share (all but the last two)")
     args = p.parse_args()
     if args.members is not None and not args.hidden:
         p.error("--members applies to the --hidden ensemble; give --hidden too")
-    if args.model is not None and (args.hidden or args.features):
-        p.error("--model times a trained checkpoint; --hidden and --features an untrained "
-                "ensemble: give one or the other")
+    untrained_spec = args.hidden or args.features or args.heads
+    if args.model is not None and untrained_spec:
+        p.error("--model times a trained checkpoint; --hidden, --features and --heads an "
+                "untrained ensemble: give one or the other")
     if args.threads:
         torch.set_num_threads(args.threads)
-    if args.hidden or args.features:
+    if untrained_spec:
         d = TrainConfig()
+        heads = args.heads or d.heads
         cfg = TrainConfig(hidden=args.hidden or d.hidden, n_members=args.members or d.n_members,
-                          features=args.features or d.features)
+                          features=args.features or d.features, heads=heads,
+                          trunk_layers=args.trunk_layers,
+                          outputs="components" if heads != "none" else d.outputs)
         model, what = untrained(cfg), "untrained"
     else:
         model, what = get_model(args.model)
     cfg = model.ensemble.config
     print(f"model: {what}; {cfg.n_members} members x hidden {list(cfg.hidden)}, "
-          f"features {cfg.features!r} ({cfg.n_features}); "
+          f"features {cfg.features!r} ({cfg.n_features}), heads {cfg.heads!r}"
+          f"{'' if cfg.trunk_layers is None else f' on {cfg.trunk_layers} shared layers'}; "
           f"prediction threads {model.threads} (process: {torch.get_num_threads()})")
     one = [Scenario.from_dict({"shape": "flat-top", "height_mm": 54, "length_m": 1.7,
                                "speed_kmh": 30})]

@@ -62,7 +62,7 @@ def _add_generation(p) -> None:
 
 
 def _add_training(p) -> None:
-    from surrogate.config import FEATURE_SETS, LOSSES, NETWORK_OUTPUTS, TrainConfig
+    from surrogate.config import FEATURE_SETS, LOSSES, NETWORK_HEADS, NETWORK_OUTPUTS, TrainConfig
 
     d = TrainConfig()
     p.add_argument("--hidden", type=hidden_widths, default=d.hidden,
@@ -83,6 +83,12 @@ def _add_training(p) -> None:
                    help=f"what the network predicts ({d.outputs}: all 184 outputs; "
                    "components: the 138 x, y, z ones, and no 'max' of its own; the "
                    "prediction's 'max' is the largest component either way)")
+    p.add_argument("--heads", choices=NETWORK_HEADS, default=d.heads,
+                   help=f"heads of their own ({d.heads}; component: the first --trunk-layers "
+                   "hidden layers shared, the others and the output layer one head each for "
+                   "x, y and z; needs --outputs components)")
+    p.add_argument("--trunk-layers", type=int, default=None,
+                   help="hidden layers shared by the heads (default: all but the last two)")
     p.add_argument("--batch-size", type=int, default=d.batch_size,
                    help=f"minibatch size ({d.batch_size})")
     p.add_argument("--lr", type=float, default=d.lr, help=f"Adam learning rate ({d.lr:g})")
@@ -106,6 +112,7 @@ def _train_config(args):
     return TrainConfig(hidden=args.hidden, n_members=args.members, max_epochs=args.epochs,
                        patience=args.patience, batch_size=args.batch_size, lr=args.lr,
                        loss=args.loss, features=args.features, outputs=args.outputs,
+                       heads=args.heads, trunk_layers=args.trunk_layers,
                        seed=args.train_seed, threads=args.threads,
                        max_seconds=None if args.max_minutes is None else 60 * check_range(
                            "--max-minutes", args.max_minutes, 0, 1e6, "min", lo_open=True))

@@ -13,6 +13,33 @@ FEATURE_SETS = ("physics", "modal")
 # what the network predicts (surrogate.domain.NETWORK_OUTPUTS has their columns): "all"
 # 184 outputs, or "components": the 138 x, y and z ones ("max" is their largest)
 NETWORK_OUTPUTS = ("all", "components")
+# heads of their own on a shared trunk (surrogate.domain.head_groups has their outputs):
+# "none" one network per member; "component" a head each for x, y and z
+NETWORK_HEADS = ("none", "component")
+
+
+def check_heads(heads: str, outputs: str, trunk_layers: int | None,
+                hidden: tuple[int, ...]) -> int | None:
+    """Validate a network's heads (``ModelConfig.heads``, ``TrainConfig.heads``); return its
+    number of shared hidden layers (None without heads; the default: all but the last two,
+    at least one)."""
+    if heads not in NETWORK_HEADS:
+        raise InputError(f"heads = {heads!r} is not known; allowed values: "
+                         f"{', '.join(NETWORK_HEADS)}")
+    if heads == "none":
+        if trunk_layers is not None:
+            raise InputError(f"trunk_layers = {trunk_layers} is set but heads = 'none'; give "
+                             "heads, or leave trunk_layers unset")
+        return None
+    if outputs != "components":
+        raise InputError(f"heads = {heads!r} needs outputs = 'components' (its heads predict "
+                         f"the x, y and z outputs), not {outputs!r}")
+    if trunk_layers is None:
+        return max(1, len(hidden) - 2)
+    if not 1 <= trunk_layers <= len(hidden):
+        raise InputError(f"trunk_layers = {trunk_layers}: allowed 1-{len(hidden)} (the hidden "
+                         f"layers shared by the heads; hidden = {tuple(hidden)})")
+    return int(trunk_layers)
 
 
 @dataclass(frozen=True)
@@ -53,6 +80,11 @@ class TrainConfig:
     #                                   outputs out of the network and the loss (the
     #                                   prediction reads "max" as the largest component
     #                                   either way)
+    heads: str = "none"               # NETWORK_HEADS: "component" shares the first
+    #                                   ``trunk_layers`` hidden layers and gives x, y and
+    #                                   z the rest of their own (needs outputs="components")
+    trunk_layers: int | None = None   # shared hidden layers with heads (None: all but the
+    #                                   last two, at least one)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
@@ -65,6 +97,7 @@ class TrainConfig:
         if self.outputs not in NETWORK_OUTPUTS:
             raise InputError(f"outputs = {self.outputs!r} is not known; allowed values: "
                              f"{', '.join(NETWORK_OUTPUTS)}")
+        check_heads(self.heads, self.outputs, self.trunk_layers, self.hidden)
         check_range("val_fraction", self.val_fraction, 0.0, 0.5, "(-)", lo_open=True)
         check_range("test_fraction", self.test_fraction, 0.0, 0.5, "(-)")
         check_range("batch_size", self.batch_size, 1, 1e6, "rows")
@@ -86,13 +119,17 @@ class TrainConfig:
 
     def to_json(self) -> dict:
         """The hyperparameters as stored in meta.json (``column_weights`` only when set,
-        ``features`` only when not "physics" and ``outputs`` only when not "all", so that
-        older records compare equal)."""
+        ``features`` only when not "physics", ``outputs`` only when not "all", ``heads``
+        and ``trunk_layers`` only when set, so that older records compare equal)."""
         out = asdict(self) | {"hidden": list(self.hidden)}
         if self.features == "physics":
             del out["features"]
         if self.outputs == "all":
             del out["outputs"]
+        if self.heads == "none":
+            del out["heads"]
+        if self.trunk_layers is None:
+            del out["trunk_layers"]
         if self.column_weights is None:
             del out["column_weights"]
         else:
@@ -106,4 +143,5 @@ class TrainConfig:
 
         return ModelConfig(hidden=self.hidden, n_members=self.n_members,
                            activation=self.activation, features=self.features,
-                           outputs=self.outputs)
+                           outputs=self.outputs, heads=self.heads,
+                           trunk_layers=self.trunk_layers)

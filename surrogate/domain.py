@@ -87,6 +87,11 @@ N_COMPONENT_OUTPUTS = len(COMPONENT_J)
 # what a network may predict (ModelConfig.outputs, TrainConfig.outputs): all 184 columns,
 # or the 138 x, y, z ones
 NETWORK_OUTPUTS = {"all": np.arange(N_OUTPUTS), "components": COMPONENT_J}
+# a network with heads (ModelConfig.heads): the positions, among the "components"
+# network's 138 outputs, that each head predicts
+HEAD_GROUPS = {"component": [np.flatnonzero(np.isin(COMPONENT_J, component_j(c)))
+                             for c in COMPONENTS]}
+assert ("none", *HEAD_GROUPS) == config.NETWORK_HEADS
 assert tuple(NETWORK_OUTPUTS) == config.NETWORK_OUTPUTS
 
 

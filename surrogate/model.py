@@ -51,13 +51,16 @@ from torch.nn import functional
 
 from highfi.errors import InputError
 from surrogate import domain
+from surrogate.config import check_heads
 from surrogate.paths import models_dir
 
 FORMAT = "humpvib-surrogate"
-FORMAT_VERSION = 4  # 2: 7 + 15 input features (physics features of domain.features);
+FORMAT_VERSION = 5  # 2: 7 + 15 input features (physics features of domain.features);
 #                    3: architecture records its feature set ("physics" or "modal");
-#                    4: and its outputs ("all" 184 or "components" 138)
-READ_FORMAT_VERSIONS = (2, 3, 4)  # 2 is of the "physics" set; 2 and 3 predict "all"
+#                    4: and its outputs ("all" 184 or "components" 138);
+#                    5: and its heads ("none", or "component" with trunk_layers)
+READ_FORMAT_VERSIONS = (2, 3, 4, 5)  # 2 is of the "physics" set; 2 and 3 predict "all";
+#                                      2-4 have no heads
 META_FILE = "meta.json"
 SAFETENSORS_FILE = "model.safetensors"
 TORCH_FILE = "weights.pt"
@@ -96,6 +99,11 @@ class ModelConfig:
     outputs: str = "all"                 # domain.NETWORK_OUTPUTS: "all" 184 (2 indicators
     #                                      x 4 components x 23 distances) or "components"
     #                                      138 (x, y, z; "max" is their largest)
+    heads: str = "none"                  # "none", or a key of domain.HEAD_GROUPS: the
+    #                                      first ``trunk_layers`` hidden layers shared, the
+    #                                      others and the output layer one head per group
+    trunk_layers: int | None = None      # with heads (None: all hidden layers but the last
+    #                                      two, at least one); None without
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
@@ -120,6 +128,15 @@ class ModelConfig:
         if self.n_members < 1 or any(h < 1 for h in self.hidden):
             raise InputError(f"n_members = {self.n_members} and hidden = {self.hidden} must be "
                              ">= 1")
+        object.__setattr__(self, "trunk_layers", check_heads(
+            self.heads, self.outputs, self.trunk_layers, self.hidden))
+
+    @property
+    def groups(self) -> list[np.ndarray]:
+        """Each head's positions among the network's outputs ([all of them] without heads)."""
+        if self.heads == "none":
+            return [np.arange(self.n_outputs)]
+        return domain.HEAD_GROUPS[self.heads]
 
 
 class Ensemble(nn.Module):
@@ -129,17 +146,31 @@ class Ensemble(nn.Module):
     def __init__(self, config: ModelConfig) -> None:
         super().__init__()
         self.config = config
-        sizes = (config.n_features, *config.hidden, config.n_outputs)
-        m = config.n_members
-        self.weights = nn.ParameterList()
+        groups = config.groups
+        sizes = (config.n_features, *config.hidden, len(groups[0]))
+        m, n_g = config.n_members, len(groups)
+        n_trunk = len(sizes) - 1 if config.heads == "none" else config.trunk_layers
+        self.weights = nn.ParameterList()       # (members, in, out): shared by the heads
         self.biases = nn.ParameterList()
-        for a, b in zip(sizes[:-1], sizes[1:], strict=True):
-            w = torch.empty(m, a, b)
-            for k in range(m):  # the nn.Linear default init, per member
-                nn.init.kaiming_uniform_(w[k].T, a=math.sqrt(5))
+        self.head_weights = nn.ParameterList()  # (members, heads, in, out)
+        self.head_biases = nn.ParameterList()
+        for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:], strict=True)):
+            g = 1 if i < n_trunk else n_g
+            w = torch.empty(m, g, a, b)
+            for k in range(m):  # the nn.Linear default init, per member (and head)
+                for h in range(g):
+                    nn.init.kaiming_uniform_(w[k, h].T, a=math.sqrt(5))
             bound = 1 / math.sqrt(a)
-            self.weights.append(nn.Parameter(w))
-            self.biases.append(nn.Parameter(torch.empty(m, 1, b).uniform_(-bound, bound)))
+            bias = torch.empty(m, g, 1, b).uniform_(-bound, bound)
+            if i < n_trunk:
+                self.weights.append(nn.Parameter(w[:, 0].contiguous()))
+                self.biases.append(nn.Parameter(bias[:, 0].contiguous()))
+            else:
+                self.head_weights.append(nn.Parameter(w))
+                self.head_biases.append(nn.Parameter(bias))
+        # the heads' outputs, concatenated, back in the network's order
+        self.register_buffer("order", torch.as_tensor(np.argsort(np.concatenate(groups))),
+                             persistent=False)
         self.act = ACTIVATIONS[config.activation]()
         # feature scaling to [-1, 1] (log bounds of the domain) and output standardisation
         self.register_buffer("x_lo", torch.zeros(config.n_features))
@@ -162,11 +193,13 @@ class Ensemble(nn.Module):
         h = self.scale_inputs(x)
         if h.dim() == 2:
             h = h.unsqueeze(0).expand(self.config.n_members, -1, -1)
-        last = len(self.weights) - 1
+        last = len(self.weights) - 1 if not self.head_weights else len(self.weights)
         for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
             h = torch.baddbmm(b, h, w)
             if i < last:
                 h = self.act(h)
+        if self.head_weights:
+            h = run_heads(h, self.head_weights, self.head_biases, self.act, self.order)
         return h
 
     def log_outputs(self, x: torch.Tensor) -> torch.Tensor:
@@ -177,12 +210,15 @@ class Ensemble(nn.Module):
         """The same function as :meth:`log_outputs` for prediction, on the x, y and z
         columns only (:data:`surrogate.domain.COMPONENT_COLUMNS`, 138): the input scaling
         folded into the first layer's weights and bias, the output standardisation into the
-        last's (in float64, then rounded to float32), detached plain tensors. An "all"
-        network's 46 "max" columns are dropped from its last layer: the prediction's "max"
-        is the largest component (:func:`surrogate.domain.complete_outputs`), so they would
-        never be read (a quarter of the last layer's work)."""
+        last's (each head's, with heads; in float64, then rounded to float32), detached
+        plain tensors. An "all" network's 46 "max" columns are dropped from its last layer:
+        the prediction's "max" is the largest component
+        (:func:`surrogate.domain.complete_outputs`), so they would never be read (a quarter
+        of the last layer's work)."""
         ws = [w.detach().double() for w in self.weights]
         bs = [b.detach().double() for b in self.biases]
+        hws = [w.detach().double() for w in self.head_weights]
+        hbs = [b.detach().double() for b in self.head_biases]
         std, mean = self.y_std.double(), self.y_mean.double()
         if self.config.outputs == "all":
             keep = torch.from_numpy(domain.COMPONENT_J)
@@ -193,11 +229,39 @@ class Ensemble(nn.Module):
         t = -self.x_lo.double() * s - 1
         bs[0] = bs[0] + torch.einsum("a,mab->mb", t, ws[0]).unsqueeze(1)
         ws[0] = ws[0] * s[:, None]
-        ws[-1] = ws[-1] * std
-        bs[-1] = bs[-1] * std + mean
+        if hws:   # each head's outputs: (heads, 1, out) of the scalers, per member alike
+            cols = torch.as_tensor(np.stack(self.config.groups))
+            hws[-1] = hws[-1] * std[cols][:, None, :]
+            hbs[-1] = hbs[-1] * std[cols][:, None, :] + mean[cols][:, None, :]
+        else:
+            ws[-1] = ws[-1] * std
+            bs[-1] = bs[-1] * std + mean
+        m = self.config.n_members
+
+        def flat(t: torch.Tensor) -> torch.Tensor:   # (members, heads, ...) -> (m x heads, ...)
+            return t.reshape(m * t.shape[1], *t.shape[2:]).float().contiguous()
+
         return FoldedEnsemble(tuple(w.float().contiguous() for w in ws),
                               tuple(b.float().contiguous() for b in bs),
-                              self.config.activation)
+                              self.config.activation,
+                              tuple(flat(w) for w in hws), tuple(flat(b) for b in hbs),
+                              self.order if hws else None)
+
+
+def run_heads(h: torch.Tensor, weights, biases, act, order: torch.Tensor) -> torch.Tensor:
+    """The heads of a network (``ModelConfig.heads``) on the trunk's output ``h``
+    (members, n, width): each head's layers (weights (members, heads, in, out) or already
+    (members x heads, in, out); biases likewise), the activation between them, then the
+    heads' outputs side by side in the network's order ``order`` -> (members, n, outputs)."""
+    m, n, width = h.shape
+    g = weights[0].shape[1] if weights[0].dim() == 4 else weights[0].shape[0] // m
+    h = h.unsqueeze(1).expand(m, g, n, width).reshape(m * g, n, width)
+    last = len(weights) - 1
+    for i, (w, b) in enumerate(zip(weights, biases, strict=True)):
+        h = torch.baddbmm(b.reshape(m * g, *b.shape[-2:]), h, w.reshape(m * g, *w.shape[-2:]))
+        if i < last:
+            h = act(h)
+    return h.view(m, g, n, -1).permute(0, 2, 1, 3).reshape(m, n, -1)[..., order]
 
 
 @dataclass(frozen=True)
@@ -207,15 +271,24 @@ class FoldedEnsemble:
     138, :data:`surrogate.domain.COMPONENT_COLUMNS` order).
     One ``baddbmm`` per layer and the activation between them, without the module
     machinery (which costs more than the arithmetic for one scenario); or the same in
-    numpy (:meth:`forward_numpy`), for a few rows."""
+    numpy (:meth:`forward_numpy`), for a few rows. With heads, ``weights`` are the
+    trunk's (each followed by the activation) and ``head_weights`` the heads' layers as
+    (members x heads, in, out), run as that many members and put back in order."""
 
     weights: tuple[torch.Tensor, ...]   # (members, in, out) per layer
     biases: tuple[torch.Tensor, ...]    # (members, 1, out) per layer
     activation: str                     # a key of ACTIVATION_FUNCTIONS
+    head_weights: tuple[torch.Tensor, ...] = ()  # (members x heads, in, out) per layer
+    head_biases: tuple[torch.Tensor, ...] = ()   # (members x heads, 1, out) per layer
+    order: torch.Tensor | None = None   # the heads' outputs side by side -> network order
 
     def __call__(self, x: torch.Tensor) -> torch.Tensor:
         h = x.unsqueeze(0).expand(len(self.weights[0]), -1, -1)
         act = ACTIVATION_FUNCTIONS[self.activation]
+        if self.head_weights:
+            for w, b in zip(self.weights, self.biases, strict=True):
+                h = act(torch.baddbmm(b, h, w))
+            return run_heads(h, self.head_weights, self.head_biases, act, self.order)
         for w, b in zip(self.weights[:-1], self.biases[:-1], strict=True):
             h = act(torch.baddbmm(b, h, w))
         return torch.baddbmm(self.biases[-1], h, self.weights[-1])
@@ -226,18 +299,30 @@ class FoldedEnsemble:
         dispatch, no thread-pool hand-over (one scenario: 0.25 against 0.3-0.4 ms)."""
         h = np.asarray(x, dtype=np.float32)[None]
         act = NUMPY_ACTIVATIONS[self.activation]
-        ws, bs = self._numpy_layers
-        for w, b in zip(ws[:-1], bs[:-1], strict=True):
+        ws, bs, hws, hbs = self._numpy_layers
+        trunk = len(ws) if hws else len(ws) - 1
+        for w, b in zip(ws[:trunk], bs[:trunk], strict=True):
             z = np.matmul(h, w)
             z += b
             h = act(z)
-        z = np.matmul(h, ws[-1])
-        z += bs[-1]
-        return z
+        if not hws:
+            z = np.matmul(h, ws[-1])
+            z += bs[-1]
+            return z
+        m, n, width = h.shape
+        g = len(hws[0]) // m
+        h = np.broadcast_to(h[:, None], (m, g, n, width)).reshape(m * g, n, width)
+        for i, (w, b) in enumerate(zip(hws, hbs, strict=True)):
+            z = np.matmul(h, w)
+            z += b
+            h = act(z) if i < len(hws) - 1 else z
+        return h.reshape(m, g, n, -1).transpose(0, 2, 1, 3).reshape(m, n, -1)[
+            ..., self.order.numpy()]
 
     @functools.cached_property
-    def _numpy_layers(self) -> tuple[tuple[np.ndarray, ...], tuple[np.ndarray, ...]]:
-        return (tuple(w.numpy() for w in self.weights), tuple(b.numpy() for b in self.biases))
+    def _numpy_layers(self) -> tuple[tuple[np.ndarray, ...], ...]:
+        return tuple(tuple(t.numpy() for t in ts) for ts in
+                     (self.weights, self.biases, self.head_weights, self.head_biases))
 
 
 # ----------------------------------------------------------------------- checkpoints
@@ -412,7 +497,9 @@ def load_checkpoint(ckpt_dir: str | Path) -> tuple[Ensemble, dict]:
         config = ModelConfig(**{k: arch[k] for k in ("n_features", "n_outputs", "hidden",
                                                      "n_members", "activation")},
                              features=arch.get("features", "physics"),
-                             outputs=arch.get("outputs", "all"))
+                             outputs=arch.get("outputs", "all"),
+                             heads=arch.get("heads", "none"),
+                             trunk_layers=arch.get("trunk_layers"))
     except (KeyError, TypeError, InputError) as exc:
         raise _refuse(d, f"{META_FILE}: bad architecture ({exc})") from None
     state = _read_state(d, fname)

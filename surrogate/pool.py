@@ -47,7 +47,8 @@ from surrogate.train import held_out_meta, split_labels
 
 # what every source must share (meta.json keys), and the architecture fields
 SHARED_META = ("soil", "vehicle", "bounds", "inputs", "split")
-SHARED_ARCHITECTURE = ("features", "n_features", "hidden", "activation")
+SHARED_ARCHITECTURE = ("features", "n_features", "hidden", "activation", "heads",
+                       "trunk_layers")
 # training settings that decide the held-out metadata, which must agree too
 SHARED_TRAINING = ("spread_factor", "spread_quantile", "interval_level")
 
@@ -63,6 +64,10 @@ def check_poolable(sources: Sequence[tuple[Path, Ensemble, dict]]) -> None:
         raise InputError(f"models: {len(sources)} given; pooling needs at least two "
                          "checkpoint directories")
     path0, ens0, meta0 = sources[0]
+    if ens0.config.heads != "none":
+        raise InputError(f"models: {_describe(path0, meta0)} has heads = "
+                         f"{ens0.config.heads!r}; pooling ensembles with heads is not "
+                         "supported yet")
     defaults = TrainConfig().to_json()
     for path, ens, meta in sources[1:]:
         def differs(what: str, a, b, path=path, meta=meta) -> InputError:

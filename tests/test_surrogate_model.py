@@ -176,12 +176,15 @@ def test_folded_ensemble_equals_the_module():
 
     rng = np.random.default_rng(5)
     x = torch.as_tensor(rng.uniform(-4, 3, (300, domain.N_FEATURES)), dtype=torch.float32)
-    cases = ([(a, (48, 32), "all") for a in ACTIVATIONS] + [("silu", (), "all")]
-             + [("silu", (40,), "components")])
-    for act, hidden, outputs in cases:
+    cases = ([(a, (48, 32), "all", {}) for a in ACTIVATIONS] + [("silu", (), "all", {})]
+             + [("silu", (40,), "components", {})]
+             + [(a, (48, 32), "components", {"heads": "component", "trunk_layers": 1})
+                for a in ACTIVATIONS]
+             + [("silu", (24,), "components", {"heads": "component"})])
+    for act, hidden, outputs, heads in cases:
         torch.manual_seed(1)
         ens = Ensemble(ModelConfig(hidden=hidden, n_members=3, activation=act,
-                                   outputs=outputs)).eval()
+                                   outputs=outputs, **heads)).eval()
         n_out = ens.config.n_outputs
         lo = rng.uniform(-4, -1, domain.N_FEATURES)
         ens.set_scalers(lo, lo + rng.uniform(0.5, 6, domain.N_FEATURES),
@@ -984,7 +987,7 @@ def test_a_components_network_learns_x_y_z_only_and_its_max_is_their_largest(
     # checkpoint
     out = save_checkpoint(model.ensemble, tmp_path / "components", meta, weights_format="torch")
     m = json.loads((out / META_FILE).read_text())
-    assert m["format_version"] == FORMAT_VERSION == 4
+    assert m["format_version"] == FORMAT_VERSION == 5
     assert m["architecture"]["outputs"] == "components" and m["architecture"]["n_outputs"] == 138
     loaded = load_model(out)
     a, b = model.predict_arrays(s, c), loaded.predict_arrays(s, c)
@@ -1005,3 +1008,80 @@ def test_a_components_network_learns_x_y_z_only_and_its_max_is_their_largest(
         TrainConfig(outputs="maxima")
     with pytest.raises(InputError, match=r"y_train has shape \(10, 138\)"):
         fit(x[:10], logy[:10, domain.COMPONENT_J], x[10:20], logy[10:20], cfg)
+
+
+def test_heads_are_a_shared_trunk_and_a_network_per_component(toy_set, tmp_path):
+    """``heads="component"``: the first ``trunk_layers`` hidden layers shared, the others
+    and the output layer one head each for x, y and z. Its outputs against the same
+    network written out in numpy, head by head; a head's weights move its component's
+    outputs only; it trains, predicts as its members, round-trips (format 5), and
+    ``surrogate pool`` refuses it."""
+    from dataclasses import replace
+
+    from scipy.special import expit
+
+    from surrogate.model import Ensemble, ModelConfig
+    from surrogate.pool import pool_dir
+
+    rng = np.random.default_rng(2)
+    cfg = ModelConfig(hidden=(12, 10, 8), n_members=2, outputs="components",
+                      heads="component", trunk_layers=1)
+    torch.manual_seed(0)
+    ens = Ensemble(cfg).eval()
+    lo = rng.uniform(-3, -1, domain.N_FEATURES)
+    hi = lo + rng.uniform(1, 4, domain.N_FEATURES)
+    mean, std = rng.uniform(-16, -9, 138), rng.uniform(0.3, 2, 138)
+    ens.set_scalers(lo, hi, mean, std)
+    x = rng.uniform(-3, 3, (25, domain.N_FEATURES))
+    with torch.no_grad():
+        got = ens.log_outputs(torch.as_tensor(x, dtype=torch.float32)).numpy()
+
+    def silu(z):
+        return z * expit(z)
+
+    w = [t.detach().double().numpy() for t in ens.weights]
+    b = [t.detach().double().numpy() for t in ens.biases]
+    hw = [t.detach().double().numpy() for t in ens.head_weights]
+    hb = [t.detach().double().numpy() for t in ens.head_biases]
+    assert len(w) == 1 and [t.shape for t in hw] == [(2, 3, 12, 10), (2, 3, 10, 8),
+                                                     (2, 3, 8, 46)]
+    xs = 2 * (x - lo) / (hi - lo) - 1
+    for k in range(2):
+        trunk = silu(xs @ w[0][k] + b[0][k])
+        for g, cols in enumerate(domain.HEAD_GROUPS["component"]):
+            z = silu(silu(trunk @ hw[0][k, g] + hb[0][k, g]) @ hw[1][k, g] + hb[1][k, g])
+            out = (z @ hw[2][k, g] + hb[2][k, g]) * std[cols] + mean[cols]
+            np.testing.assert_allclose(got[k][:, cols], out, rtol=0, atol=2e-5)
+    # the y head's weights move the y outputs only
+    with torch.no_grad():
+        ens.head_weights[2][:, 1] += 0.5
+        moved = ens.log_outputs(torch.as_tensor(x, dtype=torch.float32)).numpy()
+    cols_y = domain.HEAD_GROUPS["component"][1]
+    others = np.setdiff1d(np.arange(138), cols_y)
+    np.testing.assert_array_equal(moved[..., others], got[..., others])
+    assert np.abs(moved[..., cols_y] - got[..., cols_y]).min() > 0
+    # trained, predicted, saved and loaded
+    df = load_dataset(toy_set)
+    tiny = replace(TINY, outputs="components", heads="component", trunk_layers=1)
+    assert tiny.to_json()["heads"] == "component" and "heads" not in TINY.to_json()
+    model, meta = train(df, tiny)
+    assert model.ensemble.config.heads == "component"
+    s, c, _ = arrays(df)
+    members = model.log_members(s[:40], c[:40])
+    for n in (1, 40):   # the numpy and the torch pass
+        np.testing.assert_allclose(np.log(model.predict_arrays(s[:n], c[:n]).value_m_s),
+                                   members[:, :n].mean(axis=0), rtol=0, atol=2e-5)
+    out = save_checkpoint(model.ensemble, tmp_path / "heads", meta)
+    m = json.loads((out / META_FILE).read_text())
+    assert m["format_version"] == FORMAT_VERSION == 5
+    assert m["architecture"]["heads"] == "component" and m["architecture"]["trunk_layers"] == 1
+    a, b2 = model.predict_arrays(s, c), load_model(out).predict_arrays(s, c)
+    assert np.array_equal(a.value_m_s, b2.value_m_s) and np.array_equal(a.spread, b2.spread)
+    with pytest.raises(InputError, match="pooling ensembles with heads is not supported"):
+        pool_dir([out, out], toy_set, tmp_path / "pooled", echo=None)
+    for bad, why in (({"outputs": "all"}, "heads = 'component' needs outputs = 'components'"),
+                     ({"trunk_layers": 4}, "trunk_layers = 4: allowed 1-3"),
+                     ({"heads": "none"}, "trunk_layers = 1 is set but heads = 'none'")):
+        with pytest.raises(InputError, match=why):
+            ModelConfig(**{**dict(hidden=(12, 10, 8), outputs="components",
+                                  heads="component", trunk_layers=1), **bad})

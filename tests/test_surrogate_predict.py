@@ -271,6 +271,16 @@ def test_cli_dataset_train_evaluate(tmp_path, capsys):
     assert json.loads(capsys.readouterr().out)["source"] == "surrogate"
     assert main(["pool", str(m), "--data", str(d), "--out", str(pooled)]) == 2
     assert "pooling needs at least two checkpoint directories" in capsys.readouterr().err
+    hd = tmp_path / "heads"   # a head each for x, y and z on one shared layer
+    assert main(["train", "--data", str(d), "--out", str(hd), "--hidden", "16,16",
+                 "--members", "2", "--epochs", "2", "--quiet", "--outputs", "components",
+                 "--heads", "component", "--trunk-layers", "1"]) == 0
+    arch = json.loads((hd / "meta.json").read_text())["architecture"]
+    assert arch["heads"] == "component" and arch["trunk_layers"] == 1
+    assert main(["predict", *FLAGS, "--model", str(hd), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["source"] == "surrogate"
+    assert main(["train", "--data", str(d), "--out", str(hd), "--heads", "component"]) == 2
+    assert "heads = 'component' needs outputs = 'components'" in capsys.readouterr().err
     assert main(["train", "--data", str(d), "--out", str(w), "--column-weights-from",
                  str(tmp_path / "no-model")]) == 2
     err = capsys.readouterr().err   # the message alone: no epoch bar drawn above it
