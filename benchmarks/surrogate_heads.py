@@ -8,8 +8,10 @@ The network: the registered recipe's five hidden layers of 128 (SiLU, L1, "modal
 "components" outputs, seed 0), of which the first ``--trunk-layers`` are shared and the
 rest, with the output layer, belong to each group's own head: "component" x, y and z (46
 outputs each), "xy-z" (92 and 46), "distance" 2-6, 7-15 and 16-24 m. It is trained by
-``surrogate.train.fit`` with the ensemble class swapped for :class:`HeadsEnsemble` (a
-screen: the library's checkpoints and prediction path know only the plain network).
+``surrogate.train.fit`` with the ensemble class swapped for this script's subclass (a
+screen written before the library had heads; ``surrogate train --outputs components
+--heads component --trunk-layers 3`` is the same "component" architecture, its initial
+weights drawn in another order).
 Compare with ``python benchmarks/surrogate_loss.py --runs l1-deep-modal-components`` (the
 same member without heads). Three heads on a trunk of three layers cost 1.67 times the
 multiply-adds of the plain member; 15 min here on 2 threads.

@@ -92,6 +92,8 @@ NETWORK_OUTPUTS = {"all": np.arange(N_OUTPUTS), "components": COMPONENT_J}
 HEAD_GROUPS = {"component": [np.flatnonzero(np.isin(COMPONENT_J, component_j(c)))
                              for c in COMPONENTS]}
 assert ("none", *HEAD_GROUPS) == config.NETWORK_HEADS
+# the heads of a member run as one batch (surrogate.model.run_heads): equal sizes
+assert all(len({len(g) for g in groups}) == 1 for groups in HEAD_GROUPS.values())
 assert tuple(NETWORK_OUTPUTS) == config.NETWORK_OUTPUTS
 
 

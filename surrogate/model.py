@@ -141,7 +141,10 @@ class ModelConfig:
 
 class Ensemble(nn.Module):
     """``n_members`` MLPs as one batched module: (n, n_features) -> (members, n, n_outputs)
-    standardised log outputs; :meth:`log_outputs` undoes the standardisation."""
+    standardised log outputs; :meth:`log_outputs` undoes the standardisation. With heads
+    (``ModelConfig.heads``) each member's first ``trunk_layers`` hidden layers are shared
+    and the rest, with the output layer, belong to one head per group of outputs
+    (``head_weights``: (members, heads, in, out))."""
 
     def __init__(self, config: ModelConfig) -> None:
         super().__init__()
