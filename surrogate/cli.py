@@ -94,6 +94,10 @@ def _add_training(p) -> None:
     p.add_argument("--lr", type=float, default=d.lr, help=f"Adam learning rate ({d.lr:g})")
     p.add_argument("--train-seed", type=int, default=d.seed,
                    help=f"seed of the split and of the initialisation ({d.seed})")
+    p.add_argument("--init-seed", type=int, default=None,
+                   help="seed of the initial weights and batch order only (default: "
+                   "--train-seed): other members on the same split, to pool with "
+                   "surrogate pool")
     p.add_argument("--threads", type=int, default=d.threads,
                    help=f"torch threads while training ({d.threads})")
     p.add_argument("--max-minutes", type=float, default=None,
@@ -113,7 +117,7 @@ def _train_config(args):
                        patience=args.patience, batch_size=args.batch_size, lr=args.lr,
                        loss=args.loss, features=args.features, outputs=args.outputs,
                        heads=args.heads, trunk_layers=args.trunk_layers,
-                       seed=args.train_seed, threads=args.threads,
+                       seed=args.train_seed, init_seed=args.init_seed, threads=args.threads,
                        max_seconds=None if args.max_minutes is None else 60 * check_range(
                            "--max-minutes", args.max_minutes, 0, 1e6, "min", lo_open=True))
 

@@ -60,7 +60,11 @@ class TrainConfig:
     patience: int = 200               # epochs without validation improvement, per member
     val_fraction: float = 0.15
     test_fraction: float = 0.15
-    seed: int = 0
+    seed: int = 0                     # the split's, and the initialisation's unless
+    #                                   ``init_seed`` is given
+    init_seed: int | None = None      # initial weights and batch order (None: ``seed``);
+    #                                   another value trains other members on the same
+    #                                   split, which ``surrogate pool`` can then pool
     threads: int | None = 1           # torch.set_num_threads while training (None: as is);
     #                                   1 is fastest for these small matrices on a shared CPU
     spread_quantile: float = 0.99     # threshold = factor x this quantile of the validation
@@ -119,8 +123,9 @@ class TrainConfig:
 
     def to_json(self) -> dict:
         """The hyperparameters as stored in meta.json (``column_weights`` only when set,
-        ``features`` only when not "physics", ``outputs`` only when not "all", ``heads``
-        and ``trunk_layers`` only when set, so that older records compare equal)."""
+        ``features`` only when not "physics", ``outputs`` only when not "all", ``heads``,
+        ``trunk_layers`` and ``init_seed`` only when set, so that older records compare
+        equal)."""
         out = asdict(self) | {"hidden": list(self.hidden)}
         if self.features == "physics":
             del out["features"]
@@ -130,6 +135,8 @@ class TrainConfig:
             del out["heads"]
         if self.trunk_layers is None:
             del out["trunk_layers"]
+        if self.init_seed is None:
+            del out["init_seed"]
         if self.column_weights is None:
             del out["column_weights"]
         else:

@@ -359,8 +359,9 @@ def _keep_best(loop: _Loop, model, vl: np.ndarray) -> None:
 
 def _fit(x_train, y_train, x_val, y_val, config, bounds, progress, state_file=None,
          state_every_s=60.0, on_resume=None):
-    torch.manual_seed(config.seed)
-    gen = torch.Generator().manual_seed(config.seed)
+    init_seed = config.seed if config.init_seed is None else config.init_seed
+    torch.manual_seed(init_seed)
+    gen = torch.Generator().manual_seed(init_seed)
     model = Ensemble(config.model_config)
     y_mean = y_train.mean(axis=0)
     y_std = np.maximum(y_train.std(axis=0), 1e-6)

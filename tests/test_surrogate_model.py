@@ -303,6 +303,14 @@ def test_training_is_reproducible(toy_set):
     sa, sb, sc = (m.ensemble.state_dict() for m in (a, b, c))
     assert all(torch.equal(sa[k], sb[k]) for k in sa)
     assert not all(torch.equal(sa[k], sc[k]) for k in sa)
+    # init_seed: other initial weights on the same split; init_seed = seed is the default
+    d, meta_d = train(df, TrainConfig(**{**TINY.__dict__, "init_seed": 7}))
+    e, meta_e = train(df, TrainConfig(**{**TINY.__dict__, "init_seed": TINY.seed}))
+    sd, se = d.ensemble.state_dict(), e.ensemble.state_dict()
+    assert not any(torch.equal(sa[k], sd[k]) for k in sa if k.startswith("weights"))
+    assert all(torch.equal(sa[k], se[k]) for k in sa)
+    assert meta_d["split"] == a.meta["split"] and meta_d["train_config"]["init_seed"] == 7
+    assert "init_seed" not in a.meta["train_config"]
 
 
 class _Stop(KeyboardInterrupt):

@@ -156,6 +156,11 @@ def test_checkpoints_that_do_not_pool_are_refused_by_name(toy, tmp_path):
     with pytest.raises(InputError, match="has split = .*'seed': 7"):
         pool_dir([dirs["all"], ckpt("split", replace(TINY, seed=7))], data, tmp_path / "p",
                  echo=None)
+    # another initialisation on the same split pools (init_seed leaves the split alone)
+    ok = pool_dir([dirs["all"], ckpt("init", replace(TINY, init_seed=7))], data,
+                  tmp_path / "ok", echo=None)
+    assert ok["architecture"]["n_members"] == 4
+    assert ok["pooled_from"][1]["train_config"]["init_seed"] == 7
     with pytest.raises(InputError, match="train_config spread_quantile = 0.9"):
         pool_dir([dirs["all"], ckpt("quantile", replace(TINY, spread_quantile=0.9))], data,
                  tmp_path / "p", echo=None)
