@@ -50,3 +50,50 @@ def validation_case_row(**changes) -> dict:
     return {"n_dofs": gf.meta["n_dofs"], "seconds": time.perf_counter() - t0,
             **{f"{k}_{d}m_mm_s": 1e3 * float(getattr(res, k)["max"][d - 2])
                for k in ("ppv_m_s", "kbf_max_m_s") for d in (8, 24)}}
+
+
+def member_screen_config(epochs: int, threads: int):
+    """One member of the registered recipe (5 x 128, SiLU, L1, "modal" features,
+    "components" outputs, seed 0: the registered split), for ``epochs`` epochs: what the
+    one-member screens (surrogate_heads.py, surrogate_shape_expert.py) train."""
+    from surrogate.config import TrainConfig
+
+    return TrainConfig(hidden=(128,) * 5, n_members=1, max_epochs=epochs, patience=epochs,
+                       threads=threads, seed=0, loss="l1", features="modal",
+                       outputs="components")
+
+
+def load_modal_set(data: str):
+    """(table, shape index, continuous inputs, outputs (m/s), ln outputs, "modal"
+    features) of a training set."""
+    import numpy as np
+
+    from surrogate import domain
+    from surrogate.dataset import arrays, load_dataset
+
+    df = load_dataset(data)
+    s, c, y = arrays(df)
+    return df, s, c, y, np.log(y), domain.features(s, c, feature_set="modal")
+
+
+def member_scores(ens, x, y, rows) -> dict:
+    """The ensemble's relative errors on ``rows`` (each member's "max" its largest
+    component, as predict does): median, worst median, worst p95, the cells' p95 (min,
+    median, max) and the worst p95 of the near road's x and y cells (2-4 m)."""
+    import numpy as np
+    import torch
+
+    from surrogate import domain
+    from surrogate.metrics import relative_error
+
+    with torch.no_grad():
+        logs = ens.log_outputs(torch.as_tensor(x[rows], dtype=torch.float32)).numpy()
+    pred = domain.complete_outputs(logs).mean(0)
+    err = relative_error(y[rows], np.exp(pred.astype(np.float64)))
+    p95 = np.quantile(err, 0.95, axis=0)
+    near = [j for j, n in enumerate(domain.OUTPUT_COLUMNS)
+            if n.rsplit("_", 2)[-2] in ("x", "y") and int(n[-3:-1]) <= 4]
+    return {"median": float(np.median(err)), "worst_median": float(np.median(err, 0).max()),
+            "worst_p95": float(p95.max()),
+            "cell_p95_min_median_max": [float(v) for v in np.quantile(p95, [0, 0.5, 1])],
+            "near_xy_worst_p95": float(p95[near].max())}

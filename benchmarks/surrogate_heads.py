@@ -27,13 +27,12 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from _common import load_modal_set, member_scores, member_screen_config  # sibling module
 from torch import nn
 
 import surrogate.train as st
 from surrogate import domain
-from surrogate.config import TrainConfig
-from surrogate.dataset import arrays, load_dataset, write_json
-from surrogate.metrics import relative_error
+from surrogate.dataset import write_json
 from surrogate.model import Ensemble
 
 NETWORK_COLUMNS = [domain.OUTPUT_COLUMNS[j] for j in domain.COMPONENT_J]   # the 138
@@ -118,20 +117,6 @@ def heads_ensemble(trunk_layers: int, groups: list[np.ndarray]) -> type[Ensemble
     return HeadsEnsemble
 
 
-def score(ens, x, y, rows) -> dict:
-    with torch.no_grad():
-        logs = ens.log_outputs(torch.as_tensor(x[rows], dtype=torch.float32)).numpy()
-    pred = domain.complete_outputs(logs).mean(0)
-    err = relative_error(y[rows], np.exp(pred.astype(np.float64)))
-    p95 = np.quantile(err, 0.95, axis=0)
-    near = [j for j, n in enumerate(domain.OUTPUT_COLUMNS)
-            if _component(n) in ("x", "y") and _distance_m(n) <= 4]
-    return {"median": float(np.median(err)), "worst_median": float(np.median(err, 0).max()),
-            "worst_p95": float(p95.max()),
-            "cell_p95_min_median_max": [float(v) for v in np.quantile(p95, [0, 0.5, 1])],
-            "near_xy_worst_p95": float(p95[near].max())}
-
-
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--data", default="data/datasets/ducarne2017")
@@ -143,13 +128,8 @@ def main() -> None:
     args = p.parse_args()
     groups = groups_of(args.grouping)
     st.Ensemble = heads_ensemble(args.trunk_layers, groups)   # what fit builds
-    df = load_dataset(args.data)
-    s, c, y = arrays(df)
-    logy = np.log(y)
-    x = domain.features(s, c, feature_set="modal")
-    cfg = TrainConfig(hidden=(128,) * 5, n_members=1, max_epochs=args.epochs,
-                      patience=args.epochs, threads=args.threads, seed=0, loss="l1",
-                      features="modal", outputs="components")
+    df, s, c, y, logy, x = load_modal_set(args.data)
+    cfg = member_screen_config(args.epochs, args.threads)
     parts = st.split_frame(df, cfg)
     tr, va, te = parts["train"], parts["val"], parts["test"]
     t0 = time.perf_counter()
@@ -157,8 +137,8 @@ def main() -> None:
     res = {"trunk_layers": args.trunk_layers, "grouping": args.grouping,
            "groups": [len(g) for g in groups], "epochs": args.epochs,
            "parameters": sum(q.numel() for q in ens.parameters()),
-           "seconds": time.perf_counter() - t0, "train": score(ens, x, y, tr[::4]),
-           "val": score(ens, x, y, va), "test": score(ens, x, y, te)}
+           "seconds": time.perf_counter() - t0, "train": member_scores(ens, x, y, tr[::4]),
+           "val": member_scores(ens, x, y, va), "test": member_scores(ens, x, y, te)}
     t = res["test"]
     print(f"{args.grouping} heads on {args.trunk_layers} trunk layers: test median "
           f"{100 * t['median']:.3f} %, worst median {100 * t['worst_median']:.2f} %, worst "

@@ -20,26 +20,11 @@ import json
 import time
 from pathlib import Path
 
-import numpy as np
-import torch
+from _common import load_modal_set, member_scores, member_screen_config  # sibling module
 
 from surrogate import domain
-from surrogate.config import TrainConfig
-from surrogate.dataset import arrays, load_dataset, write_json
-from surrogate.metrics import relative_error
+from surrogate.dataset import write_json
 from surrogate.train import fit, split_frame
-
-
-def score(ens, x, y, rows) -> dict:
-    """Median, worst median, worst p95 and the cells' p95 (min, median, max) of ``rows``."""
-    with torch.no_grad():
-        logs = ens.log_outputs(torch.as_tensor(x[rows], dtype=torch.float32)).numpy()
-    pred = domain.complete_outputs(logs).mean(0)
-    err = relative_error(y[rows], np.exp(pred.astype(np.float64)))
-    p95 = np.quantile(err, 0.95, axis=0)
-    return {"median": float(np.median(err)), "worst_median": float(np.median(err, 0).max()),
-            "worst_p95": float(p95.max()),
-            "cell_p95_min_median_max": [float(v) for v in np.quantile(p95, [0, 0.5, 1])]}
 
 
 def main() -> None:
@@ -51,13 +36,8 @@ def main() -> None:
     p.add_argument("--out", default=None, help="write the figures as JSON here")
     args = p.parse_args()
     shape = domain.SHAPES.index(args.shape)
-    df = load_dataset(args.data)
-    s, c, y = arrays(df)
-    logy = np.log(y)
-    x = domain.features(s, c, feature_set="modal")
-    base = TrainConfig(hidden=(128,) * 5, n_members=1, max_epochs=args.epochs,
-                       patience=args.epochs, threads=args.threads, seed=0, loss="l1",
-                       features="modal", outputs="components")
+    df, s, c, y, logy, x = load_modal_set(args.data)
+    base = member_screen_config(args.epochs, args.threads)
     parts = split_frame(df, base)
     te = parts["test"][s[parts["test"]] == shape]
     out = {"shape": args.shape, "n_test": int(len(te))}
@@ -71,8 +51,8 @@ def main() -> None:
         ens, _ = fit(x[tr], logy[tr], x[va], logy[va], cfg)
         out[name] = {"n_train": int(len(tr)), "epochs": epochs,
                      "seconds": time.perf_counter() - t0,
-                     "train": score(ens, x, y, tr[s[tr] == shape][::2]),
-                     "test": score(ens, x, y, te)}
+                     "train": member_scores(ens, x, y, tr[s[tr] == shape][::2]),
+                     "test": member_scores(ens, x, y, te)}
         t = out[name]["test"]
         print(f"{name:10s} ({len(tr)} rows, {epochs} epochs): {args.shape} test median "
               f"{100 * t['median']:.2f} %, worst median {100 * t['worst_median']:.2f} %, "
