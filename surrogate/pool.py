@@ -64,10 +64,6 @@ def check_poolable(sources: Sequence[tuple[Path, Ensemble, dict]]) -> None:
         raise InputError(f"models: {len(sources)} given; pooling needs at least two "
                          "checkpoint directories")
     path0, ens0, meta0 = sources[0]
-    if ens0.config.heads != "none":
-        raise InputError(f"models: {_describe(path0, meta0)} has heads = "
-                         f"{ens0.config.heads!r}; pooling ensembles with heads is not "
-                         "supported yet")
     defaults = TrainConfig().to_json()
     for path, ens, meta in sources[1:]:
         def differs(what: str, a, b, path=path, meta=meta) -> InputError:
@@ -103,38 +99,55 @@ def _output_scalers(ens: Ensemble, keep: np.ndarray) -> tuple[torch.Tensor, torc
     return ens.y_mean.double()[j], ens.y_std.double()[j]
 
 
+def _rescale_last(w: torch.Tensor, b: torch.Tensor, ratio: torch.Tensor,
+                  shift: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """A last layer re-expressed for other output scalers, in float64 then float32:
+    (h w_k + b_k) std_k + mean_k = (h w' + b') std + mean, with ``ratio`` = std_k / std
+    and ``shift`` = (mean_k - mean) / std on the layer's output positions."""
+    return ((w.double() * ratio).float(), (b.double() * ratio + shift).float())
+
+
 def pool_ensembles(ensembles: Sequence[Ensemble]) -> Ensemble:
     """One ensemble of all members of ``ensembles`` (in order), whose member k predicts
-    what its source's member predicts: same inputs and hidden layers, the last layer cut
-    to the shared outputs and re-expressed for the first source's output scalers.
-    The sources must be poolable (:func:`check_poolable` on their checkpoints)."""
+    what its source's member predicts: same inputs and hidden layers (and heads), the last
+    layer cut to the shared outputs and re-expressed for the first source's output
+    scalers. The sources must be poolable (:func:`check_poolable` on their checkpoints)."""
     first = ensembles[0]
     outputs = ("all" if all(e.config.outputs == "all" for e in ensembles) else "components")
     keep = domain.NETWORK_OUTPUTS[outputs]
     config = ModelConfig(hidden=first.config.hidden, activation=first.config.activation,
                          features=first.config.features, outputs=outputs,
+                         heads=first.config.heads, trunk_layers=first.config.trunk_layers,
                          n_members=sum(e.config.n_members for e in ensembles))
+    heads = config.heads != "none"
+    # each head's output positions among the pooled outputs: (heads, out)
+    head_cols = torch.as_tensor(np.stack(config.groups)) if heads else None
     mean, std = _output_scalers(first, keep)
-    weights: list[list[torch.Tensor]] = [[] for _ in first.weights]
-    biases: list[list[torch.Tensor]] = [[] for _ in first.biases]
+    layers = [[[] for _ in first.weights], [[] for _ in first.biases],
+              [[] for _ in first.head_weights], [[] for _ in first.head_biases]]
     with torch.no_grad():
         for ens in ensembles:
-            cols = torch.from_numpy(np.searchsorted(
-                domain.NETWORK_OUTPUTS[ens.config.outputs], keep))
             mean_k, std_k = _output_scalers(ens, keep)
-            for i, (w, b) in enumerate(zip(ens.weights, ens.biases, strict=True)):
-                if i < len(ens.weights) - 1:
-                    weights[i].append(w.detach().clone())
-                    biases[i].append(b.detach().clone())
-                    continue
-                # (h w_k + b_k) std_k + mean_k = (h w' + b') std + mean
-                wk, bk = w.detach().double()[..., cols], b.detach().double()[..., cols]
-                weights[i].append((wk * (std_k / std)).float())
-                biases[i].append(((bk * std_k + mean_k - mean) / std).float())
+            ratio, shift = std_k / std, (mean_k - mean) / std
+            params = [[p.detach().clone() for p in ps] for ps in
+                      (ens.weights, ens.biases, ens.head_weights, ens.head_biases)]
+            if heads:   # a heads network is "components": its outputs are the pooled ones
+                params[2][-1], params[3][-1] = _rescale_last(
+                    params[2][-1], params[3][-1], ratio[head_cols][:, None, :],
+                    shift[head_cols][:, None, :])
+            else:
+                cols = torch.from_numpy(np.searchsorted(
+                    domain.NETWORK_OUTPUTS[ens.config.outputs], keep))
+                params[0][-1], params[1][-1] = _rescale_last(
+                    params[0][-1][..., cols], params[1][-1][..., cols], ratio, shift)
+            for pooled_ps, ps in zip(layers, params, strict=True):
+                for acc, p in zip(pooled_ps, ps, strict=True):
+                    acc.append(p)
         pooled = Ensemble(config)
-        for i in range(len(first.weights)):
-            pooled.weights[i].copy_(torch.cat(weights[i]))
-            pooled.biases[i].copy_(torch.cat(biases[i]))
+        for acc_ps, ps in zip(layers, (pooled.weights, pooled.biases, pooled.head_weights,
+                                       pooled.head_biases), strict=True):
+            for acc, p in zip(acc_ps, ps, strict=True):
+                p.copy_(torch.cat(acc))
         pooled.set_scalers(first.x_lo, first.x_hi, mean.float(), std.float())
     return pooled.eval()
 

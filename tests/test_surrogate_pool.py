@@ -106,15 +106,21 @@ def test_an_ensemble_pooled_with_itself_predicts_what_it_did(toy, tmp_path):
         assert torch.equal(b2[2:], b1)
 
 
-def test_another_output_scaling_is_re_expressed():
+@pytest.mark.parametrize("heads", ["none", "component"])
+def test_another_output_scaling_is_re_expressed(heads):
     """Sources with different output standardisations (as ensembles trained on other rows
-    would have): each pooled member gives its source's ln outputs, on the shared columns."""
+    would have): each pooled member gives its source's ln outputs, on the shared columns;
+    with heads, each head's last layer is re-expressed for its own columns."""
     rng = np.random.default_rng(4)
     x = torch.as_tensor(rng.uniform(-1, 1, (50, domain.N_FEATURES)), dtype=torch.float32)
     ens = []
-    for k, outputs in enumerate(("all", "components")):
+    kinds = ("all", "components") if heads == "none" else ("components", "components")
+    for k, outputs in enumerate(kinds):
         torch.manual_seed(k)
-        e = Ensemble(ModelConfig(hidden=(12,), n_members=2, outputs=outputs)).eval()
+        cfg = (ModelConfig(hidden=(12,), n_members=2, outputs=outputs) if heads == "none"
+               else ModelConfig(hidden=(12, 10), n_members=2, outputs=outputs, heads=heads,
+                                trunk_layers=1))
+        e = Ensemble(cfg).eval()
         n = e.config.n_outputs
         e.set_scalers(np.full(domain.N_FEATURES, -1.0), np.ones(domain.N_FEATURES),
                       rng.uniform(-18, -8, n), rng.uniform(0.2, 3, n))
@@ -123,13 +129,56 @@ def test_another_output_scaling_is_re_expressed():
     assert pooled.config.outputs == "components" and pooled.config.n_members == 4
     with torch.inference_mode():
         got = pooled.log_outputs(x).numpy()
-        want = np.concatenate([ens[0].log_outputs(x).numpy()[..., domain.COMPONENT_J],
+        first = ens[0].log_outputs(x).numpy()
+        want = np.concatenate([first if heads != "none" else first[..., domain.COMPONENT_J],
                                ens[1].log_outputs(x).numpy()])
+        folded = pooled.folded()(x).numpy()   # the prediction's network says the same
     np.testing.assert_allclose(got, want, rtol=0, atol=2e-5)
+    np.testing.assert_allclose(folded, want, rtol=0, atol=5e-5)
     # the first source's scaling is the pooled one's; the second's layer is not a copy
-    np.testing.assert_array_equal(pooled.y_mean.numpy(),
-                                  ens[0].y_mean.numpy()[domain.COMPONENT_J])
-    assert not torch.equal(pooled.weights[-1][2:], ens[1].weights[-1])
+    np.testing.assert_array_equal(pooled.y_mean.numpy(), ens[0].y_mean.numpy()[
+        slice(None) if heads != "none" else domain.COMPONENT_J])
+    last = "head_weights" if heads != "none" else "weights"
+    assert pooled.config.heads == heads
+    cols = slice(None) if heads != "none" else torch.from_numpy(domain.COMPONENT_J)
+    assert torch.equal(getattr(pooled, last)[-1][:2], getattr(ens[0], last)[-1][..., cols])
+    assert not torch.equal(getattr(pooled, last)[-1][2:], getattr(ens[1], last)[-1])
+    for w_p, w_0, w_1 in zip(pooled.weights[:-1] if heads == "none" else pooled.weights,
+                             ens[0].weights, ens[1].weights, strict=False):
+        assert torch.equal(w_p, torch.cat([w_0, w_1]))   # hidden (trunk) layers: copies
+
+
+def test_ensembles_with_heads_pool(toy, tmp_path):
+    """Two trainings with heads per component pool into one ensemble with heads whose
+    members are their sources'; heads and a plain network do not pool."""
+    data, df, dirs = toy
+    s, c, _ = arrays(df)
+    cfg = replace(TINY, hidden=(16, 16, 16), outputs="components", heads="component",
+                  trunk_layers=2)
+    srcs = []
+    for k, init in enumerate((None, 5)):
+        model, meta = train(df, replace(cfg, init_seed=init))
+        srcs.append(save_checkpoint(model.ensemble, tmp_path / f"heads{k}", meta))
+    meta = pool_dir(srcs, data, tmp_path / "pooled", echo=None)
+    pooled = load_model(tmp_path / "pooled")
+    pc = pooled.ensemble.config
+    assert (pc.heads, pc.trunk_layers, pc.n_members) == ("component", 2, 4)
+    assert meta["architecture"]["heads"] == "component"
+    ref = np.concatenate([_members(d, s, c) for d in srcs])
+    np.testing.assert_allclose(pooled.log_members(s, c), ref, rtol=0, atol=2e-5)
+    for rows in (slice(0, 1), slice(None)):   # the numpy pass and the torch pass
+        pred = pooled.predict_arrays(s[rows], c[rows])
+        np.testing.assert_allclose(np.log(pred.value_m_s), ref[:, rows].mean(axis=0),
+                                   rtol=0, atol=2e-5)
+        np.testing.assert_allclose(pred.spread, ref[:, rows].std(axis=0), rtol=0, atol=2e-5)
+    for name, other in (("plain", replace(cfg, heads="none", trunk_layers=None)),
+                        ("trunk1", replace(cfg, trunk_layers=1))):
+        model, m = train(df, other)
+        refused = save_checkpoint(model.ensemble, tmp_path / name, m)
+        what = "heads = 'none'" if name == "plain" else "trunk_layers = 1"
+        with pytest.raises(InputError, match=f"architecture {what}"):
+            pool_dir([srcs[0], refused], data, tmp_path / "p", echo=None)
+    assert not (tmp_path / "p").exists()
 
 
 def test_checkpoints_that_do_not_pool_are_refused_by_name(toy, tmp_path):
