@@ -16,7 +16,9 @@ of the default architecture (the cost does not depend on the weights); ``--hidde
 ``--members``) time an untrained ensemble of another architecture, to see what a wider
 or deeper one would cost before training it, ``--features`` one of another input
 feature set (with the default widths unless ``--hidden`` is given), ``--heads component``
-(and ``--trunk-layers``) one with a head each for x, y and z on a shared trunk.
+(and ``--trunk-layers``) one with a head each for x, y and z on a shared trunk. For a
+checkpoint with a residual correction (``surrogate correct``) it also alternates batched
+calls with and without it, and times one scenario's lookup.
 """
 
 from __future__ import annotations
@@ -133,6 +135,22 @@ def main() -> None:
           f"({1e3 * tb:.0f} ms; target >= 20,000/s)")
     print(f"batch of {args.batch}, predict_arrays:  {args.batch / ta:10.0f} scenarios/s "
           f"({1e3 * ta:.0f} ms)")
+    if model.correction is not None:
+        # what the residual correction (surrogate/correct.py) costs: the same calls with and
+        # without it, alternated
+        corr = model.correction
+        times = {"with": [], "without": []}
+        for _ in range(reps):
+            for name, c in (("with", corr), ("without", None)):
+                model.correction = c
+                times[name].append(median_time(lambda: model.predict(many), 1))
+        model.correction = corr
+        w, wo = (statistics.median(times[k]) for k in ("with", "without"))
+        s1, c1 = domain.scenario_inputs(one)
+        t_one = median_time(lambda: corr(s1, c1), args.repeat)
+        print(f"  residual correction (k = {corr.config.k}), predict(list) alternated: with "
+              f"{args.batch / w:.0f}/s, without {args.batch / wo:.0f}/s (ratio {w / wo:.2f}); "
+              f"one scenario's lookup {1e3 * t_one:.3f} ms")
 
 
 if __name__ == "__main__":

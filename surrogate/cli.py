@@ -13,7 +13,7 @@ import sys
 from pathlib import Path
 
 from highfi.cli import Parser, run_command
-from highfi.errors import check_range
+from highfi.errors import InputError, check_range
 
 RUNNERS = ("highfi", "highfi-foh", "highfi-dop853", "toy")
 
@@ -244,6 +244,23 @@ def cmd_pool(args) -> int:
     return 0
 
 
+def cmd_correct(args) -> int:
+    from surrogate.correct import CorrectionConfig, correct_dir
+
+    given = {}
+    if args.k is not None:
+        given["k"] = args.k
+    if args.scales is not None:
+        try:
+            given["scales"] = tuple(float(v) for v in args.scales.split(","))
+        except ValueError:
+            raise InputError(f"--scales = {args.scales!r}: give four numbers separated by "
+                             "commas (height, length, speed, tyre factor)") from None
+    correct_dir(args.model, args.data, args.out, CorrectionConfig(**given),
+                remove=args.remove)
+    return 0
+
+
 def cmd_retrain(args) -> int:
     from surrogate.retrain import retrain
 
@@ -320,7 +337,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_calibrate)
 
     p = sub.add_parser("pool", help="one checkpoint of the members of several ensembles "
-                       "trained on the same set and split (same features and widths): "
+                       "trained on the same set and split (same features, widths and heads): "
                        "held-out figures computed again for the pooled ensemble")
     p.add_argument("models", type=Path, nargs="+", metavar="MODEL",
                    help="checkpoint directories (at least two; the first's output scaling "
@@ -329,6 +346,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, required=True,
                    help="checkpoint directory (written atomically; may be one of MODEL)")
     p.set_defaults(func=cmd_pool)
+
+    p = sub.add_parser("correct", help="add to a checkpoint the residual correction from "
+                       "its nearest training scenarios (surrogate/correct.py); held-out "
+                       "figures computed again with it")
+    p.add_argument("--model", type=Path, required=True, help="checkpoint directory")
+    p.add_argument("--data", type=Path, required=True, help="its training set")
+    p.add_argument("--out", type=Path, default=None,
+                   help="checkpoint directory to write (default: --model, in place; "
+                   "written atomically)")
+    p.add_argument("--k", type=int, default=None,
+                   help="nearest training scenarios per estimate (6)")
+    p.add_argument("--scales", default=None, metavar="H,L,V,T",
+                   help="weights of height, length, speed and tyre factor (scaled log "
+                   "axes) in the distance (0.35,1.4,1.4,0.7)")
+    p.add_argument("--remove", action="store_true",
+                   help="write the checkpoint without a correction instead")
+    p.set_defaults(func=cmd_correct)
 
     p = sub.add_parser("retrain", help="new soil end to end: Green's functions, training "
                        "set, training, evaluation, registration (resumable)")

@@ -33,8 +33,8 @@ import torch
 
 from highfi.errors import InputError
 from highfi.scenario import Result, Scenario
-from surrogate import domain
-from surrogate.model import Ensemble, load_checkpoint, resolve_model_path
+from surrogate import correct, domain
+from surrogate.model import Ensemble, _refuse, load_checkpoint, resolve_model_path
 
 N_D = len(domain.DISTANCES)
 CHUNK_ROWS = 512       # rows per forward pass in batched prediction
@@ -138,8 +138,12 @@ class SurrogateModel:
 
     threads: int | None = 1
 
-    def __init__(self, ensemble: Ensemble, meta: dict, path: Path | None = None) -> None:
+    def __init__(self, ensemble: Ensemble, meta: dict, path: Path | None = None,
+                 correction: correct.Correction | None = None) -> None:
         self.ensemble = ensemble.eval()
+        # the residual correction from the nearest training scenarios (surrogate.correct),
+        # added to the ensemble's ln mean; None: the network alone
+        self.correction = correction
         # what predict_arrays evaluates: a copy of the weights taken now (a model is not
         # trained further once loaded; log_members reads the module itself)
         self._net = ensemble.folded()
@@ -202,6 +206,7 @@ class SurrogateModel:
                         block = slice(b, min(b + CHUNK_ROWS, end))
                         _torch_mean_spread(self._net(x[b - a:block.stop - a]), mean_t[block],
                                            spread_t[block])
+        correct.apply(self.correction, mean, shape_idx, cont)
         value = np.exp(mean, dtype=np.float64)
         in_box = domain.in_box(cont, self.bounds)
         ok = in_box & (spread.max(axis=1) <= self.spread_threshold)
@@ -284,4 +289,22 @@ def load_model(soil_or_path: str | Path) -> SurrogateModel:
     ValueError) for anything that is not such a checkpoint, without executing it."""
     path = resolve_model_path(soil_or_path)
     ensemble, meta = load_checkpoint(path)
-    return SurrogateModel(ensemble, meta, path)
+    return SurrogateModel(ensemble, meta, path, load_correction(path, meta))
+
+
+def load_correction(path: Path, meta: dict) -> correct.Correction | None:
+    """The residual correction a checkpoint carries (``meta["correction"]``, written by
+    ``surrogate correct``), or None; :class:`InputError` for a table that is missing,
+    altered or not a table."""
+    doc = meta.get("correction")
+    if not doc:
+        return None
+    try:
+        config = correct.config_from_meta(doc)
+        if doc.get("file") != correct.RESIDUALS_FILE or not isinstance(doc.get("sha256"), str):
+            raise InputError(f"meta.json: correction must name {correct.RESIDUALS_FILE} with "
+                             "its sha256")
+        table = correct.load_table(Path(path) / doc["file"], config, doc["sha256"])
+    except InputError as exc:
+        raise _refuse(Path(path), str(exc)) from None
+    return correct.Correction(table, domain.bounds_from_json(meta["bounds"]))

@@ -499,21 +499,24 @@ def train(df, config: TrainConfig | None = None, *, progress=None,
 
 
 def held_out_meta(ens: Ensemble, meta: dict, shape_idx, cont, y, va, te, *,
-                  spread_factor: float, spread_quantile: float, level: float) -> dict:
+                  spread_factor: float, spread_quantile: float, level: float,
+                  correction=None) -> dict:
     """What a checkpoint's metadata says about its held-out scenarios, computed with the
-    prediction path (``SurrogateModel.predict_arrays``) on the validation rows ``va`` and
-    the test rows ``te``: the spread threshold of ``in_domain`` (``spread_factor`` x the
+    prediction path (``SurrogateModel.predict_arrays``, with the residual ``correction``
+    if given: :mod:`surrogate.correct`) on the validation rows ``va`` and the test rows
+    ``te``: the spread threshold of ``in_domain`` (``spread_factor`` x the
     ``spread_quantile`` of the validation scenarios' largest spread), the calibrated
     interval (validation) and the test metrics. Returns a copy of ``meta`` with them."""
     meta = copy.deepcopy(meta)
     # the threshold only sets in_domain; values and spreads do not depend on it
-    val = SurrogateModel(ens, meta | {"spread_threshold": math.inf}).predict_arrays(
-        shape_idx[va], cont[va])
+    val = SurrogateModel(ens, meta | {"spread_threshold": math.inf},
+                         correction=correction).predict_arrays(shape_idx[va], cont[va])
     meta["spread_threshold"] = float(spread_factor * np.quantile(val.spread.max(axis=1),
                                                                  spread_quantile))
     meta["interval"] = interval_from_prediction(val, y[va], level)
     if len(te):
-        pred = SurrogateModel(ens, meta).predict_arrays(shape_idx[te], cont[te])
+        pred = SurrogateModel(ens, meta, correction=correction).predict_arrays(
+            shape_idx[te], cont[te])
         summary = error_summary(y[te], pred.value_m_s)
         meta["metrics"] = {"test": {k: summary[k] for k in ("n_scenarios", "worst_median",
                                                              "worst_p95", "overall_median")}
@@ -576,7 +579,7 @@ def calibrate_dir(model_dir: str | Path, data: str | Path, level: float = 0.95, 
     meta = held_out_meta(model.ensemble, meta, shape_idx, cont, y, va, te,
                          spread_factor=tc.get("spread_factor", defaults.spread_factor),
                          spread_quantile=tc.get("spread_quantile", defaults.spread_quantile),
-                         level=level)
+                         level=level, correction=model.correction)
     path = Path(model.path) / META_FILE
     write_json(path, meta)
     test = meta["metrics"]["test"]

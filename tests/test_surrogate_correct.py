@@ -1,0 +1,256 @@
+"""The residual correction (``surrogate correct``, surrogate/correct.py): the estimate is
+the inverse-distance-weighted mean of the nearest training residuals (against a brute-force
+search written here), the stored residuals are the network's on the training split only,
+the corrected prediction is the network's ln mean plus the estimate with "max" the largest
+corrected component, the held-out figures are the corrected prediction's, and a table that
+is missing, altered or not a table is refused."""
+
+from __future__ import annotations
+
+import io
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from highfi.errors import InputError
+from surrogate import domain, load_model
+from surrogate.cli import main
+from surrogate.correct import (
+    EPS,
+    RESIDUALS_FILE,
+    Correction,
+    CorrectionConfig,
+    ResidualTable,
+    correct_dir,
+    residual_table,
+)
+from surrogate.dataset import arrays, generate, load_dataset
+from surrogate.metrics import relative_error
+from surrogate.model import load_checkpoint, save_checkpoint
+from surrogate.predict import SurrogateModel
+from surrogate.toy import ToyRunner
+from surrogate.train import TrainConfig, calibrate_dir, split_labels, train
+
+torch.set_num_threads(1)
+
+TINY = TrainConfig(hidden=(16, 16), n_members=2, max_epochs=40, patience=40, batch_size=32)
+BOUNDS = domain.BOUNDS
+
+
+def _random_cont(rng, n, bounds=BOUNDS) -> np.ndarray:
+    lo, hi = np.array([bounds[k] for k in domain.CONTINUOUS]).T
+    return np.exp(rng.uniform(np.log(lo), np.log(hi), (n, len(lo))))
+
+
+def _brute_force(table: ResidualTable, shape_idx, cont, bounds) -> np.ndarray:
+    """The k nearest rows of the same shape by a full sort of all distances, computed from
+    the inputs' definition (log axes, 0-1 over the bounds, times the scales)."""
+    cfg = table.config
+    lo, hi = np.array([bounds[k] for k in domain.CONTINUOUS]).T
+    c = np.clip(cont, lo, hi)
+    uq = (np.log(c) - np.log(lo)) / (np.log(hi) - np.log(lo)) * np.array(cfg.scales)
+    res = table.q.astype(np.float64) * cfg.step
+    out = np.zeros((len(cont), res.shape[1]))
+    for n in range(len(cont)):
+        rows = np.flatnonzero(table.shape_idx == shape_idx[n])
+        if len(rows) < cfg.k:
+            continue
+        d = np.sqrt(((table.u[rows].astype(np.float64) - uq[n]) ** 2).sum(axis=1))
+        near = np.argsort(d, kind="stable")[:cfg.k]
+        w = 1 / (d[near] + EPS)
+        out[n] = w @ res[rows[near]] / w.sum()
+    return out
+
+
+def test_the_estimate_is_the_weighted_mean_of_the_nearest_residuals():
+    rng = np.random.default_rng(0)
+    n = 400
+    shape_idx = rng.integers(0, 2, n)            # no rows of the third shape
+    cont = _random_cont(rng, n)
+    log_true = rng.normal(-9, 1, (n, domain.N_OUTPUTS))
+    log_pred = log_true - rng.normal(0, 0.05, log_true.shape)
+    cfg = CorrectionConfig(k=5, scales=(0.5, 1.0, 2.0, 0.8))
+    table = residual_table(log_pred, log_true, shape_idx, cont, BOUNDS, cfg)
+    corr = Correction(table, BOUNDS)
+    q_shape = rng.integers(0, 3, 60)
+    q_cont = _random_cont(rng, 60)
+    q_cont[:5] *= 3.0                           # outside the box: looked up at its edge
+    got = corr(q_shape, q_cont)
+    want = _brute_force(table, q_shape, q_cont, BOUNDS)
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-6)
+    assert np.all(got[q_shape == 2] == 0) and np.any(got[q_shape < 2] != 0)
+    # at a stored scenario its own residual dominates (its distance is float16 rounding)
+    at_rows = corr(shape_idx[:50], cont[:50])
+    own = table.residuals()[:50]
+    assert np.median(np.abs(at_rows - own)) < 0.1 * np.median(np.abs(own))
+
+
+def test_residuals_are_quantized_in_steps_and_clipped():
+    rng = np.random.default_rng(1)
+    n = 30
+    log_true = rng.normal(-9, 1, (n, len(domain.COMPONENT_J)))
+    res = rng.normal(0, 0.1, log_true.shape)
+    res[0, :3] = (0.9, -0.9, 0.508)             # beyond +-127 steps of 0.004: clipped
+    cont = _random_cont(rng, n)
+    table = residual_table(log_true - res, log_true, np.zeros(n, int), cont, BOUNDS,
+                           CorrectionConfig(step=0.004))
+    assert table.q.dtype == np.int8 and table.u.dtype == np.float16 and table.n_clipped == 2
+    back = table.residuals()
+    inside = np.abs(res) < 127 * 0.004
+    assert np.max(np.abs(back - res)[inside]) <= 0.002 + 1e-7
+    np.testing.assert_allclose(back[0, :3], (0.508, -0.508, 0.508), rtol=1e-6)
+    # without a step: the smallest of at least 0.004 that clips at most 0.01 % (none here)
+    auto = residual_table(log_true - res, log_true, np.zeros(n, int), cont, BOUNDS)
+    assert auto.config.step == pytest.approx(np.quantile(np.abs(res), 1 - 1e-4) / 127)
+    assert auto.n_clipped == 0 and np.max(np.abs(auto.residuals() - res)) <= auto.config.step
+    small = residual_table(log_true - res / 100, log_true, np.zeros(n, int), cont, BOUNDS)
+    assert small.config.step == 0.004 and small.n_clipped == 0
+    with pytest.raises(InputError, match="not finite"):
+        residual_table(np.zeros((2, 138)), np.full((2, 138), -np.inf), np.zeros(2, int),
+                       _random_cont(rng, 2), BOUNDS)
+    for bad, match in (({"k": 0}, r"k = 0 \(scenarios\) is out of range"),
+                       ({"k": 2.5}, "k = 2.5 is not an integer"),
+                       ({"scales": (1, 1, 1)}, "give 4 weights"),
+                       ({"scales": (1, 0, 1, 1)}, r"scales\[length_m\] = 0"),
+                       ({"step": 0.5}, "step = 0.5")):
+        with pytest.raises(InputError, match=match):
+            CorrectionConfig(**bad)
+
+
+@pytest.fixture(scope="module")
+def toy(tmp_path_factory):
+    root = tmp_path_factory.mktemp("correct")
+    data = root / "data"
+    generate(data, n=400, seed=0, runner=ToyRunner(), progress=False, jobs=1)
+    df = load_dataset(data)
+    model, meta = train(df, TINY)
+    return data, df, save_checkpoint(model.ensemble, root / "plain", meta)
+
+
+def test_the_corrected_prediction(toy, tmp_path):
+    data, df, plain = toy
+    s, c, y = arrays(df)
+    out = tmp_path / "corrected"
+    meta = correct_dir(plain, data, out, echo=None)
+    model, base = load_model(out), load_model(plain)
+    assert model.correction is not None and base.correction is None
+    lab = split_labels(df, meta["split"])
+    tr, te = np.flatnonzero(lab == 0), np.flatnonzero(lab == 2)
+    doc = meta["correction"]
+    assert doc["n_rows"] == len(tr) and doc["k"] == 6 and doc["rows"] == "train split"
+    assert (out / RESIDUALS_FILE).is_file() and not (out / "evaluation").exists()
+    # the table: the network's residuals on the training rows, in int8 steps
+    log_base = np.log(base.predict_arrays(s[tr], c[tr]).value_m_s)
+    res = (np.log(y[tr]) - log_base)[:, domain.COMPONENT_J]
+    table = model.correction.table
+    step = doc["step"]
+    assert len(table.q) == len(tr) and table.config.step == step >= 0.004
+    np.testing.assert_allclose(table.residuals(), np.clip(res, -127 * step, 127 * step),
+                               rtol=0, atol=step / 2 + 1e-6)
+    assert doc["clipped_residuals"] == int(np.sum(np.abs(np.rint(res / step)) > 127))
+    assert doc["clipped_residuals"] <= 1e-4 * res.size
+    # the prediction: the network's ln mean plus the estimate on x, y, z; "max" the largest
+    for rows in (slice(0, 3), slice(None)):        # the numpy pass and the torch pass
+        p0, p1 = base.predict_arrays(s[rows], c[rows]), model.predict_arrays(s[rows], c[rows])
+        want = np.log(p0.value_m_s)
+        want[:, domain.COMPONENT_J] += model.correction(s[rows], c[rows])
+        for ind in domain.INDICATORS:
+            comps = [domain.output_block(ind, k) for k in ("x", "y", "z")]
+            want[:, domain.output_block(ind, "max")] = np.max([want[:, b] for b in comps], 0)
+        np.testing.assert_allclose(np.log(p1.value_m_s), want, rtol=0, atol=2e-6)
+        np.testing.assert_array_equal(p1.spread, p0.spread)
+    # one by one as batched
+    one = np.concatenate([model.predict_arrays(s[i:i + 1], c[i:i + 1]).value_m_s
+                          for i in range(20)])
+    np.testing.assert_allclose(one, model.predict_arrays(s[:20], c[:20]).value_m_s,
+                               rtol=2e-5)
+    # the training rows come back nearly exact; the held-out figures are the corrected ones
+    err_tr = np.median(relative_error(y[tr], model.predict_arrays(s[tr], c[tr]).value_m_s))
+    err_tr0 = np.median(relative_error(y[tr], base.predict_arrays(s[tr], c[tr]).value_m_s))
+    assert err_tr < 0.3 * err_tr0
+    err = relative_error(y[te], model.predict_arrays(s[te], c[te]).value_m_s)
+    test = meta["metrics"]["test"]
+    assert test["overall_median"] == pytest.approx(float(np.median(err)), rel=1e-6)
+    assert test["worst_p95"] == pytest.approx(float(np.quantile(err, 0.95, 0).max()), rel=1e-6)
+    before = json.loads((plain / "meta.json").read_text())["metrics"]["test"]
+    assert doc["test_before"]["worst_p95"] == before["worst_p95"]
+    # `surrogate calibrate` of the corrected checkpoint says the same
+    again = calibrate_dir(out, data, echo=None)
+    assert again["metrics"] == meta["metrics"] and again["interval"] == meta["interval"]
+    # removed again: the network's figures, bit for bit those of the plain checkpoint
+    removed = correct_dir(out, data, tmp_path / "removed", remove=True, echo=None)
+    assert "correction" not in removed and load_model(tmp_path / "removed").correction is None
+    assert removed["metrics"] == json.loads((plain / "meta.json").read_text())["metrics"]
+    assert not (tmp_path / "removed" / RESIDUALS_FILE).exists()
+
+
+def test_a_bad_table_is_refused(toy, tmp_path):
+    data, df, plain = toy
+    out = tmp_path / "c"
+    correct_dir(plain, data, out, CorrectionConfig(k=3), echo=None)
+    meta_path = out / "meta.json"
+    meta = json.loads(meta_path.read_text())
+    blob = (out / RESIDUALS_FILE).read_bytes()
+    (out / RESIDUALS_FILE).write_bytes(blob[: len(blob) // 2])      # truncated
+    with pytest.raises(InputError, match="residuals.npz has SHA-256"):
+        load_model(out)
+    # a pickled object array, with its hash recorded: refused unread (allow_pickle=False)
+    buf = io.BytesIO()
+    np.savez(buf, u=np.zeros((2, 4), np.float16), shape_idx=np.zeros(2, np.int8),
+             q=np.array([{"a": 1}, None], dtype=object))
+    (out / RESIDUALS_FILE).write_bytes(buf.getvalue())
+    import hashlib
+    meta["correction"]["sha256"] = hashlib.sha256(buf.getvalue()).hexdigest()
+    meta_path.write_text(json.dumps(meta))
+    with pytest.raises(InputError, match="not a residual table"):
+        load_model(out)
+    (out / RESIDUALS_FILE).unlink()
+    with pytest.raises(InputError, match="residuals.npz is missing"):
+        load_model(out)
+    meta["correction"]["k"] = 0
+    meta_path.write_text(json.dumps(meta))
+    with pytest.raises(InputError, match="not a usable surrogate checkpoint: k = 0"):
+        load_model(out)
+    other = tmp_path / "other"
+    generate(other, n=40, seed=5, runner=ToyRunner(), progress=False, jobs=1)
+    with pytest.raises(InputError, match="is not the training set"):
+        correct_dir(plain, other, tmp_path / "x", echo=None)
+    assert not (tmp_path / "x").exists()
+
+
+def test_a_pooled_or_retrained_checkpoint_carries_no_table(toy, tmp_path):
+    """The table belongs to the weights it was computed for: a checkpoint written anew
+    (training, pooling) has none, and SurrogateModel without one is the network alone."""
+    data, df, plain = toy
+    out = correct_dir(plain, data, tmp_path / "c", echo=None)
+    ens, meta = load_checkpoint(tmp_path / "c")
+    assert meta["correction"] == out["correction"]
+    from surrogate.pool import pool_dir
+    pooled = pool_dir([tmp_path / "c", plain], data, tmp_path / "p", echo=None)
+    assert "correction" not in pooled and not (tmp_path / "p" / RESIDUALS_FILE).exists()
+    s, c, _ = arrays(df)
+    np.testing.assert_array_equal(SurrogateModel(ens, meta).predict_arrays(s, c).value_m_s,
+                                  load_model(plain).predict_arrays(s, c).value_m_s)
+
+
+def test_cli_correct(toy, tmp_path, capsys):
+    data, df, plain = toy
+    out = tmp_path / "c"
+    assert main(["correct", "--model", str(plain), "--data", str(data), "--out", str(out),
+                 "--k", "4", "--scales", "0.5,1,1,1"]) == 0
+    printed = capsys.readouterr().out
+    assert "corrected from" in printed and "(before:" in printed
+    doc = json.loads((out / "meta.json").read_text())["correction"]
+    assert doc["k"] == 4 and doc["scales"] == [0.5, 1.0, 1.0, 1.0]
+    flags = ["--shape", "watts", "--height-mm", "60", "--length-m", "3", "--speed-kmh", "30"]
+    assert main(["predict", *flags, "--model", str(out), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["source"] == "surrogate"
+    assert main(["correct", "--model", str(plain), "--data", str(data), "--out", str(out),
+                 "--scales", "1,x"]) == 2
+    assert "--scales = '1,x'" in capsys.readouterr().err
+    assert main(["correct", "--model", str(plain), "--data", str(data), "--out", str(out),
+                 "--k", "100"]) == 2
+    assert "k = 100" in capsys.readouterr().err
+
