@@ -138,19 +138,24 @@ def main() -> None:
     if model.correction is not None:
         # what the residual correction (surrogate/correct.py) costs: the same calls with and
         # without it, alternated
+        # (its lookup in a thread beside the network's passes, the default, or after them)
         corr = model.correction
-        times = {"with": [], "without": []}
+        variants = {"with (lookup beside the passes)": (corr, True),
+                    "with (lookup after them)": (corr, False), "without": (None, True)}
+        times = {name: [] for name in variants}
         for _ in range(reps):
-            for name, c in (("with", corr), ("without", None)):
-                model.correction = c
+            for name, (c, background) in variants.items():
+                model.correction, model.background_correction = c, background
                 times[name].append(median_time(lambda: model.predict(many), 1))
-        model.correction = corr
-        w, wo = (statistics.median(times[k]) for k in ("with", "without"))
+        model.correction, model.background_correction = corr, True
+        base = statistics.median(times["without"])
+        print(f"  residual correction (k = {corr.config.k}), predict(list) alternated:")
+        for name, ts in times.items():
+            t = statistics.median(ts)
+            print(f"    {name:32s} {args.batch / t:8.0f} scenarios/s (time x {t / base:.2f})")
         s1, c1 = domain.scenario_inputs(one)
         t_one = median_time(lambda: corr(s1, c1), args.repeat)
-        print(f"  residual correction (k = {corr.config.k}), predict(list) alternated: with "
-              f"{args.batch / w:.0f}/s, without {args.batch / wo:.0f}/s (ratio {w / wo:.2f}); "
-              f"one scenario's lookup {1e3 * t_one:.3f} ms")
+        print(f"  one scenario's lookup: {1e3 * t_one:.3f} ms")
 
 
 if __name__ == "__main__":

@@ -210,12 +210,17 @@ class Correction:
 
 
 def apply(correction: Correction | None, mean: np.ndarray, shape_idx, cont) -> None:
-    """Add ``correction`` to the ln ensemble mean ``mean`` (n, 184, float32) in place: the
-    x, y and z columns get their estimated residuals, and each "max" column becomes the
-    largest corrected component (as the full solver defines it)."""
-    if correction is None or not len(mean):
-        return
-    mean[:, domain.COMPONENT_J] += correction(shape_idx, cont)
+    """Add ``correction`` at these scenarios to the ln ensemble mean ``mean`` (n, 184,
+    float32) in place (:func:`add`)."""
+    if correction is not None and len(mean):
+        add(mean, correction(shape_idx, cont))
+
+
+def add(mean: np.ndarray, estimate: np.ndarray) -> None:
+    """Add the ln corrections ``estimate`` (n, 138) to the ln ensemble mean ``mean`` (n,
+    184, float32) in place: the x, y and z columns get their estimated residuals, and each
+    "max" column becomes the largest corrected component (as the full solver defines it)."""
+    mean[:, domain.COMPONENT_J] += estimate
     block = mean.reshape(len(mean), *_LAYOUT.shape)
     np.amax(block[:, :, :-1], axis=2, out=block[:, :, -1])
 
@@ -263,6 +268,10 @@ def config_from_meta(doc: dict) -> CorrectionConfig:
 
 # ------------------------------------------------------------------- the command
 
+def _summary(doc: dict) -> dict:
+    return {k: float(doc[k]) for k in ("overall_median", "worst_median", "worst_p95")}
+
+
 def correct_dir(model_dir: str | Path, data: str | Path, out: str | Path | None = None,
                 config: CorrectionConfig | None = None, *, remove: bool = False,
                 echo=print) -> dict:
@@ -278,6 +287,7 @@ def correct_dir(model_dir: str | Path, data: str | Path, out: str | Path | None 
     import tempfile
 
     from surrogate.dataset import arrays, dataset_hash, load_dataset, write_json
+    from surrogate.metrics import error_summary
     from surrogate.model import META_FILE, load_checkpoint, replace_dir
     from surrogate.predict import SurrogateModel
     from surrogate.train import TrainConfig, held_out_meta, split_labels
@@ -307,6 +317,13 @@ def correct_dir(model_dir: str | Path, data: str | Path, out: str | Path | None 
         table = residual_table(log_pred, np.log(y[tr]), shape_idx[tr], cont[tr], bounds,
                                config)
         correction = Correction(table, bounds)
+        # does it help on rows it was not built from? (validation: the test split stays
+        # for the figures)
+        val_net = base.predict_arrays(shape_idx[va], cont[va]).value_m_s
+        val_cor = SurrogateModel(ens, meta, correction=correction).predict_arrays(
+            shape_idx[va], cont[va]).value_m_s
+        validation = {name: _summary(error_summary(y[va], v))
+                      for name, v in (("network", val_net), ("corrected", val_cor))}
     tc = TrainConfig().to_json() | meta.get("train_config", {})
     level = (meta.get("interval") or {}).get("level", tc["interval_level"])
     meta = held_out_meta(ens, meta, shape_idx, cont, y, va, te,
@@ -324,9 +341,8 @@ def correct_dir(model_dir: str | Path, data: str | Path, out: str | Path | None 
             meta["correction"] = table.config.to_json() | {
                 "file": RESIDUALS_FILE, "sha256": sha, "n_rows": int(len(tr)),
                 "rows": "train split", "clipped_residuals": table.n_clipped,
-                "test_before": ({k: before[k] for k in ("worst_median", "worst_p95",
-                                                         "overall_median")}
-                                if before else None)}
+                "validation": validation,
+                "test_before": _summary(before) if before else None}
         write_json(tmp / META_FILE, meta)
         replace_dir(tmp, dst)
     except BaseException:
@@ -337,6 +353,20 @@ def correct_dir(model_dir: str | Path, data: str | Path, out: str | Path | None 
         what = ("without a correction" if remove else
                 f"corrected from {len(tr)} training scenarios (k = {config.k})")
         echo(f"{dst}: {what}; run `surrogate evaluate` for its figures and plots")
+        if table is not None:
+            net, cor = validation["network"], validation["corrected"]
+            echo(f"{dst}: validation split: overall median {100 * net['overall_median']:.2f}"
+                 f" -> {100 * cor['overall_median']:.2f} %, worst median "
+                 f"{100 * net['worst_median']:.2f} -> {100 * cor['worst_median']:.2f} %, "
+                 f"worst p95 {100 * net['worst_p95']:.2f} -> {100 * cor['worst_p95']:.2f} %")
+            if cor["overall_median"] >= net["overall_median"] or (
+                    cor["worst_median"] > net["worst_median"]):
+                echo(f"{dst}: warning: the correction does not help on the validation split "
+                     "(too few training scenarios near each other?); `surrogate correct "
+                     "--remove` takes it off")
+            if table.n_clipped:
+                echo(f"{dst}: {table.n_clipped} residuals clipped at "
+                     f"+-{127 * table.config.step:.3f} (ln)")
         if test:
             echo(f"{dst}: test split ({test['n_scenarios']} scenarios): worst median "
                  f"{100 * test['worst_median']:.2f} %, worst p95 "

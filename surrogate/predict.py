@@ -25,6 +25,7 @@ The hot path avoids pandas and builds one batch for one forward pass (torch.infe
 from __future__ import annotations
 
 import contextlib
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -122,6 +123,17 @@ def _torch_mean_spread(logs: torch.Tensor, mean: torch.Tensor, spread: torch.Ten
     spread.sqrt_()
 
 
+_EXECUTOR: ThreadPoolExecutor | None = None
+
+
+def _background() -> ThreadPoolExecutor:
+    """The one worker thread of the residual correction's lookups (created on first use)."""
+    global _EXECUTOR
+    if _EXECUTOR is None:
+        _EXECUTOR = ThreadPoolExecutor(max_workers=1, thread_name_prefix="surrogate-correction")
+    return _EXECUTOR
+
+
 class SurrogateModel:
     """A loaded checkpoint: the ensemble, its metadata and the domain it is valid in.
 
@@ -137,6 +149,7 @@ class SurrogateModel:
     """
 
     threads: int | None = 1
+    background_correction: bool = True   # the correction's lookup beside the network's passes
 
     def __init__(self, ensemble: Ensemble, meta: dict, path: Path | None = None,
                  correction: correct.Correction | None = None) -> None:
@@ -190,6 +203,11 @@ class SurrogateModel:
                              f"values 0..{len(domain.SHAPES) - 1} ({', '.join(domain.SHAPES)})")
         mean = np.empty((n, domain.N_OUTPUTS), dtype=np.float32)
         spread = np.empty((n, domain.N_OUTPUTS), dtype=np.float32)
+        # the residual correction's lookup (numpy and scipy, which release the GIL) runs
+        # in a thread of its own while torch runs the network's passes
+        estimate = None
+        if self.correction is not None and n > NUMPY_ROWS and self.background_correction:
+            estimate = _background().submit(self.correction, shape_idx, cont)
         if n <= NUMPY_ROWS:
             x = domain.features(shape_idx, cont, np.float32, self.features)
             _mean_spread(domain.complete_outputs(self._net.forward_numpy(x)), mean, spread)
@@ -206,7 +224,10 @@ class SurrogateModel:
                         block = slice(b, min(b + CHUNK_ROWS, end))
                         _torch_mean_spread(self._net(x[b - a:block.stop - a]), mean_t[block],
                                            spread_t[block])
-        correct.apply(self.correction, mean, shape_idx, cont)
+        if estimate is not None:
+            correct.add(mean, estimate.result())
+        else:
+            correct.apply(self.correction, mean, shape_idx, cont)
         value = np.exp(mean, dtype=np.float64)
         in_box = domain.in_box(cont, self.bounds)
         ok = in_box & (spread.max(axis=1) <= self.spread_threshold)

@@ -161,6 +161,11 @@ def test_the_corrected_prediction(toy, tmp_path):
             want[:, domain.output_block(ind, "max")] = np.max([want[:, b] for b in comps], 0)
         np.testing.assert_allclose(np.log(p1.value_m_s), want, rtol=0, atol=2e-6)
         np.testing.assert_array_equal(p1.spread, p0.spread)
+    # the lookup in its own thread (the default for more than 4 rows) or in the caller's
+    inline = load_model(out)
+    inline.background_correction = False
+    np.testing.assert_array_equal(inline.predict_arrays(s, c).value_m_s,
+                                  model.predict_arrays(s, c).value_m_s)
     # one by one as batched
     one = np.concatenate([model.predict_arrays(s[i:i + 1], c[i:i + 1]).value_m_s
                           for i in range(20)])
@@ -174,6 +179,13 @@ def test_the_corrected_prediction(toy, tmp_path):
     test = meta["metrics"]["test"]
     assert test["overall_median"] == pytest.approx(float(np.median(err)), rel=1e-6)
     assert test["worst_p95"] == pytest.approx(float(np.quantile(err, 0.95, 0).max()), rel=1e-6)
+    va = np.flatnonzero(lab == 1)   # what it does on the validation split, both ways
+    for name, m in (("network", base), ("corrected", model)):
+        e = relative_error(y[va], m.predict_arrays(s[va], c[va]).value_m_s)
+        assert doc["validation"][name]["overall_median"] == pytest.approx(np.median(e),
+                                                                          rel=1e-6)
+        assert doc["validation"][name]["worst_median"] == pytest.approx(
+            np.median(e, axis=0).max(), rel=1e-6)
     before = json.loads((plain / "meta.json").read_text())["metrics"]["test"]
     assert doc["test_before"]["worst_p95"] == before["worst_p95"]
     # `surrogate calibrate` of the corrected checkpoint says the same
