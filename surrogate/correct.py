@@ -19,11 +19,18 @@ the full solver.
 - Estimate: the inverse-distance-weighted mean of the ``k`` nearest residuals (``k`` = 6
   by default; a local linear fit on 16-48 neighbours did no better).
 - The table: the residuals of the 138 x, y and z outputs on the training split only, in
-  int8 steps of :data:`MIN_STEP` (0.004 in ln, 0.4 %: at most 0.2 % rounding per residual,
-  clipped at +-0.508), or of a larger step if more than :data:`CLIP_FRACTION` of them would
-  be clipped (a weaker network's residuals), with the scaled inputs in float16 (about 11 MB for the
-  149,075 training scenarios of ducarne2017, ``residuals.npz`` in the checkpoint
-  directory, read with ``allow_pickle=False``, its SHA-256 in meta.json).
+  int8 steps of :data:`MIN_STEP` (0.008 in ln: at most 0.4 % rounding per residual, about
+  0.1 % in the mean of six; clipped at +-1.016), or of a larger step if more than
+  :data:`CLIP_FRACTION` of them would be clipped (a weaker network's residuals), with the
+  scaled inputs in float16; stored as differences from one distance to the next (modulo
+  256, lossless), which compress better: about 9.5 MB for the 149,075 training scenarios
+  of ducarne2017, ``residuals.npz`` in the checkpoint directory, read with
+  ``allow_pickle=False``, its SHA-256 in meta.json. On the validation split, steps of
+  0.004 / 0.008 / 0.012 give medians of 0.958 / 0.962 / 0.967 % and worst p95 of
+  9.56 / 9.58 / 9.59 % at 11.2 / 8.3 / 7.2 MB of residuals (exploratory, not in a script).
+  Compressing the residuals further loses the gain: their 32 leading principal components
+  hold 90 % of their energy, and give a median of 1.15 % instead of 1.01 % (x, y and z
+  outputs, validation split; exploratory, not in a script).
 - The ensemble's spread (``in_domain``, the calibrated interval) stays the network's; the
   interval's factors are calibrated again on the corrected validation errors, and the test
   metrics are the corrected prediction's (:func:`surrogate.train.held_out_meta`).
@@ -50,7 +57,7 @@ from surrogate import domain
 RESIDUALS_FILE = "residuals.npz"
 DEFAULT_K = 6
 DEFAULT_SCALES = (0.35, 1.4, 1.4, 0.7)   # height, length, speed, tyre factor (domain.CONTINUOUS)
-MIN_STEP = 0.004                         # ln residual per int8 step, at least
+MIN_STEP = 0.008                         # ln residual per int8 step, at least
 CLIP_FRACTION = 1e-4                     # at most this fraction of residuals clipped
 EPS = 1e-6                               # added to the distances of the inverse weights
 BLOCK_ROWS = 2048                        # rows whose neighbours' residuals are gathered at once
@@ -222,18 +229,37 @@ def add(mean: np.ndarray, estimate: np.ndarray) -> None:
     "max" column becomes the largest corrected component (as the full solver defines it)."""
     mean[:, domain.COMPONENT_J] += estimate
     block = mean.reshape(len(mean), *_LAYOUT.shape)
+    if not np.shares_memory(block, mean):   # written through the view below
+        raise ValueError("mean must be a C-contiguous (n, 184) array")
     np.amax(block[:, :, :-1], axis=2, out=block[:, :, -1])
 
 
 # ------------------------------------------------------------------------------ files
 
+_BLOCKS = (len(domain.INDICATORS) * (len(domain.OUT_COMPONENTS) - 1), len(domain.DISTANCES))
+
+
+def _delta(q: np.ndarray) -> np.ndarray:
+    """int8 residual steps (n, 138) -> their differences along the distances within each
+    indicator and component (int8, wrapping modulo 256, so :func:`_undelta` is exact)."""
+    b = q.reshape(len(q), *_BLOCKS)
+    d = b.copy()
+    d[:, :, 1:] = b[:, :, 1:] - b[:, :, :-1]     # int8 arithmetic wraps
+    return d.reshape(q.shape)
+
+
+def _undelta(d: np.ndarray) -> np.ndarray:
+    return np.cumsum(d.reshape(len(d), *_BLOCKS), axis=2, dtype=np.int8).reshape(d.shape)
+
+
 def save_table(table: ResidualTable, path: str | Path) -> str:
-    """Write ``table`` to ``path`` (npz, compressed); returns its SHA-256."""
+    """Write ``table`` to ``path`` (npz, compressed; the residuals as differences along
+    the distances); returns its SHA-256."""
     path = Path(path)
     with path.open("wb") as f:
         np.savez_compressed(f, u=np.ascontiguousarray(table.u),
                             shape_idx=np.ascontiguousarray(table.shape_idx),
-                            q=np.ascontiguousarray(table.q))
+                            dq=np.ascontiguousarray(_delta(table.q)))
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
@@ -250,12 +276,16 @@ def load_table(path: str | Path, config: CorrectionConfig, sha256: str) -> Resid
                          f"{sha256[:12]}... (truncated or replaced file)")
     try:
         with np.load(io.BytesIO(blob), allow_pickle=False) as z:
-            if sorted(z.files) != ["q", "shape_idx", "u"]:
-                raise InputError(f"{path.name} holds {sorted(z.files)}; expected q, shape_idx, u")
-            arrays = {k: z[k] for k in ("u", "shape_idx", "q")}
+            if sorted(z.files) != ["dq", "shape_idx", "u"]:
+                raise InputError(f"{path.name} holds {sorted(z.files)}; expected dq, "
+                                 "shape_idx, u")
+            arrays = {k: z[k] for k in ("u", "shape_idx", "dq")}
     except (ValueError, OSError, EOFError, zipfile.BadZipFile) as exc:
         raise InputError(f"{path.name} is not a residual table ({exc})") from None
-    return ResidualTable(arrays["u"], arrays["shape_idx"], arrays["q"], config)
+    dq = arrays["dq"]
+    if dq.dtype != np.int8 or dq.ndim != 2 or dq.shape[1] != N_COMP:
+        raise InputError(f"{path.name}: dq is {dq.dtype} {dq.shape}; expected int8 (n, {N_COMP})")
+    return ResidualTable(arrays["u"], arrays["shape_idx"], _undelta(dq), config)
 
 
 def config_from_meta(doc: dict) -> CorrectionConfig:
@@ -285,10 +315,11 @@ def correct_dir(model_dir: str | Path, data: str | Path, out: str | Path | None 
     import copy
     import shutil
     import tempfile
+    from datetime import UTC, datetime
 
     from surrogate.dataset import arrays, dataset_hash, load_dataset, write_json
     from surrogate.metrics import error_summary
-    from surrogate.model import META_FILE, load_checkpoint, replace_dir
+    from surrogate.model import META_FILE, load_checkpoint, replace_dir, versions
     from surrogate.predict import SurrogateModel
     from surrogate.train import TrainConfig, held_out_meta, split_labels
 
@@ -301,8 +332,10 @@ def correct_dir(model_dir: str | Path, data: str | Path, out: str | Path | None 
         raise InputError(f"data = {str(data)!r} is not the training set of {str(src)!r} "
                          "(dataset hash differs); give the set the model was trained on")
     meta = copy.deepcopy(meta)
-    meta.pop("correction", None)
-    before = (meta.get("metrics") or {}).get("test")
+    old = meta.pop("correction", None)
+    # the network's own test figures: those of the metadata, or, for a checkpoint that is
+    # corrected already, those its correction recorded
+    before = (old or {}).get("test_before") if old else (meta.get("metrics") or {}).get("test")
     lab = split_labels(df, meta["split"])
     tr, va, te = (np.flatnonzero(lab == k) for k in range(3))
     shape_idx, cont, y = arrays(df)
@@ -342,7 +375,9 @@ def correct_dir(model_dir: str | Path, data: str | Path, out: str | Path | None 
                 "file": RESIDUALS_FILE, "sha256": sha, "n_rows": int(len(tr)),
                 "rows": "train split", "clipped_residuals": table.n_clipped,
                 "validation": validation,
-                "test_before": _summary(before) if before else None}
+                "test_before": _summary(before) if before else None,
+                "made_by": "surrogate correct", "versions": versions(),
+                "created_utc": datetime.now(UTC).isoformat(timespec="seconds")}
         write_json(tmp / META_FILE, meta)
         replace_dir(tmp, dst)
     except BaseException:

@@ -95,18 +95,24 @@ def test_residuals_are_quantized_in_steps_and_clipped():
     res[0, :3] = (0.9, -0.9, 0.508)             # beyond +-127 steps of 0.004: clipped
     cont = _random_cont(rng, n)
     table = residual_table(log_true - res, log_true, np.zeros(n, int), cont, BOUNDS,
-                           CorrectionConfig(step=0.004))
+                           CorrectionConfig(step=0.004))   # (the default at least 0.008)
     assert table.q.dtype == np.int8 and table.u.dtype == np.float16 and table.n_clipped == 2
     back = table.residuals()
     inside = np.abs(res) < 127 * 0.004
     assert np.max(np.abs(back - res)[inside]) <= 0.002 + 1e-7
     np.testing.assert_allclose(back[0, :3], (0.508, -0.508, 0.508), rtol=1e-6)
-    # without a step: the smallest of at least 0.004 that clips at most 0.01 % (none here)
-    auto = residual_table(log_true - res, log_true, np.zeros(n, int), cont, BOUNDS)
-    assert auto.config.step == pytest.approx(np.quantile(np.abs(res), 1 - 1e-4) / 127)
-    assert auto.n_clipped == 0 and np.max(np.abs(auto.residuals() - res)) <= auto.config.step
+    # without a step: the smallest of at least 0.008 that clips at most 0.01 % (none here)
+    big = 2 * res
+    auto = residual_table(log_true - big, log_true, np.zeros(n, int), cont, BOUNDS)
+    assert auto.config.step == pytest.approx(np.quantile(np.abs(big), 1 - 1e-4) / 127)
+    assert auto.n_clipped == 0 and np.max(np.abs(auto.residuals() - big)) <= auto.config.step
     small = residual_table(log_true - res / 100, log_true, np.zeros(n, int), cont, BOUNDS)
-    assert small.config.step == 0.004 and small.n_clipped == 0
+    assert small.config.step == 0.008 and small.n_clipped == 0
+    # stored as differences along the distances, modulo 256: read back exactly
+    from surrogate.correct import _delta, _undelta
+    extreme = np.tile(np.array([127, -127, 127, 0, -127], np.int8), (4, 28))[:, :138].copy()
+    for q in (table.q, extreme, auto.q):
+        np.testing.assert_array_equal(_undelta(_delta(q)), q)
     with pytest.raises(InputError, match="not finite"):
         residual_table(np.zeros((2, 138)), np.full((2, 138), -np.inf), np.zeros(2, int),
                        _random_cont(rng, 2), BOUNDS)
@@ -140,13 +146,14 @@ def test_the_corrected_prediction(toy, tmp_path):
     tr, te = np.flatnonzero(lab == 0), np.flatnonzero(lab == 2)
     doc = meta["correction"]
     assert doc["n_rows"] == len(tr) and doc["k"] == 6 and doc["rows"] == "train split"
+    assert doc["made_by"] == "surrogate correct" and "torch" in doc["versions"]
     assert (out / RESIDUALS_FILE).is_file() and not (out / "evaluation").exists()
     # the table: the network's residuals on the training rows, in int8 steps
     log_base = np.log(base.predict_arrays(s[tr], c[tr]).value_m_s)
     res = (np.log(y[tr]) - log_base)[:, domain.COMPONENT_J]
     table = model.correction.table
     step = doc["step"]
-    assert len(table.q) == len(tr) and table.config.step == step >= 0.004
+    assert len(table.q) == len(tr) and table.config.step == step >= 0.008
     np.testing.assert_allclose(table.residuals(), np.clip(res, -127 * step, 127 * step),
                                rtol=0, atol=step / 2 + 1e-6)
     assert doc["clipped_residuals"] == int(np.sum(np.abs(np.rint(res / step)) > 127))
@@ -188,6 +195,10 @@ def test_the_corrected_prediction(toy, tmp_path):
             np.median(e, axis=0).max(), rel=1e-6)
     before = json.loads((plain / "meta.json").read_text())["metrics"]["test"]
     assert doc["test_before"]["worst_p95"] == before["worst_p95"]
+    # corrected again (from the network alone): the same table and figures
+    again = correct_dir(out, data, tmp_path / "again", echo=None)
+    assert again["correction"]["test_before"] == doc["test_before"]
+    assert again["correction"]["sha256"] == doc["sha256"] and again["metrics"] == meta["metrics"]
     # `surrogate calibrate` of the corrected checkpoint says the same
     again = calibrate_dir(out, data, echo=None)
     assert again["metrics"] == meta["metrics"] and again["interval"] == meta["interval"]
@@ -211,7 +222,7 @@ def test_a_bad_table_is_refused(toy, tmp_path):
     # a pickled object array, with its hash recorded: refused unread (allow_pickle=False)
     buf = io.BytesIO()
     np.savez(buf, u=np.zeros((2, 4), np.float16), shape_idx=np.zeros(2, np.int8),
-             q=np.array([{"a": 1}, None], dtype=object))
+             dq=np.array([{"a": 1}, None], dtype=object))
     (out / RESIDUALS_FILE).write_bytes(buf.getvalue())
     import hashlib
     meta["correction"]["sha256"] = hashlib.sha256(buf.getvalue()).hexdigest()

@@ -1085,8 +1085,11 @@ def test_heads_are_a_shared_trunk_and_a_network_per_component(toy_set, tmp_path)
     assert m["architecture"]["heads"] == "component" and m["architecture"]["trunk_layers"] == 1
     a, b2 = model.predict_arrays(s, c), load_model(out).predict_arrays(s, c)
     assert np.array_equal(a.value_m_s, b2.value_m_s) and np.array_equal(a.spread, b2.spread)
-    with pytest.raises(InputError, match="pooling ensembles with heads is not supported"):
-        pool_dir([out, out], toy_set, tmp_path / "pooled", echo=None)
+    # pooled with itself (tests/test_surrogate_pool.py has the rest): the same prediction
+    pool_dir([out, out], toy_set, tmp_path / "pooled", echo=None)
+    twice = load_model(tmp_path / "pooled")
+    assert twice.ensemble.config.heads == "component" and twice.ensemble.config.n_members == 4
+    np.testing.assert_allclose(twice.predict_arrays(s, c).value_m_s, a.value_m_s, rtol=2e-5)
     for bad, why in (({"outputs": "all"}, "heads = 'component' needs outputs = 'components'"),
                      ({"trunk_layers": 4}, "trunk_layers = 4: allowed 1-3"),
                      ({"heads": "none"}, "trunk_layers = 1 is set but heads = 'none'")):
