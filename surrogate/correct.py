@@ -227,10 +227,11 @@ def add(mean: np.ndarray, estimate: np.ndarray) -> None:
     """Add the ln corrections ``estimate`` (n, 138) to the ln ensemble mean ``mean`` (n,
     184, float32) in place: the x, y and z columns get their estimated residuals, and each
     "max" column becomes the largest corrected component (as the full solver defines it)."""
-    mean[:, domain.COMPONENT_J] += estimate
-    block = mean.reshape(len(mean), *_LAYOUT.shape)
-    if not np.shares_memory(block, mean):   # written through the view below
+    n_i, n_c, n_d = _LAYOUT.shape
+    block = mean.reshape(len(mean), n_i, n_c, n_d)   # views: half the time of fancy indexing
+    if not np.shares_memory(block, mean):            # written through the view
         raise ValueError("mean must be a C-contiguous (n, 184) array")
+    block[:, :, :-1] += estimate.reshape(len(mean), n_i, n_c - 1, n_d)
     np.amax(block[:, :, :-1], axis=2, out=block[:, :, -1])
 
 
