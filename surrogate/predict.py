@@ -4,7 +4,10 @@ The ensemble's prediction is the geometric mean of its members (the mean of thei
 indicators; each member's "max" component is the largest of its x, y and z, as in the
 full solver: ``domain.complete_outputs``, whether the network predicts "max" columns of
 its own, which are then not read, or only x, y and z); its spread, the standard
-deviation of the members' ln values, is a relative uncertainty (0.02 = about 2 %).
+deviation of the members' ln values, is a relative uncertainty (0.02 = about 2 %). A
+checkpoint with a residual correction (``surrogate correct``, :mod:`surrogate.correct`)
+adds to that ln mean the network's residuals at the nearest training scenarios, and
+each "max" is then the largest corrected component; the spread stays the members'.
 ``in_domain`` is True only when the continuous inputs are inside the training box, the
 vehicle and tyre contact are the ones trained on, and the largest spread over all 184
 outputs is below the threshold stored in the checkpoint (``spread_threshold``, set from

@@ -646,8 +646,9 @@ def train_dir(data: str | Path, out: str | Path, config: TrainConfig | None = No
     df = load_dataset(data)
     source = None
     if column_weights_from is not None:
-        weights, source = validation_column_weights(load_model(column_weights_from), df,
-                                                    config)
+        weighing = load_model(column_weights_from)
+        weighing.correction = None   # the network's own errors: what the loss weighs
+        weights, source = validation_column_weights(weighing, df, config)
         source["model"] = str(column_weights_from)
         cols = domain.NETWORK_OUTPUTS[config.outputs]   # those the network learns
         config = replace(config, column_weights=tuple(np.asarray(weights)[cols]))

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import io
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -277,3 +278,16 @@ def test_cli_correct(toy, tmp_path, capsys):
                  "--k", "100"]) == 2
     assert "k = 100" in capsys.readouterr().err
 
+
+
+def test_column_weights_from_a_corrected_model_are_its_networks(toy, tmp_path):
+    """`surrogate train --column-weights-from` weighs the loss by the network's own
+    validation errors, which a correction of the source checkpoint does not change."""
+    from surrogate.train import train_dir
+    data, df, plain = toy
+    correct_dir(plain, data, tmp_path / "c", echo=None)
+    cfg = replace(TINY, max_epochs=1, patience=1)
+    weights = [json.loads((train_dir(data, tmp_path / name, cfg, column_weights_from=src)
+                           / "meta.json").read_text())["train_config"]["column_weights"]
+               for name, src in (("from-plain", plain), ("from-corrected", tmp_path / "c"))]
+    assert weights[0] == weights[1] and np.std(weights[0]) > 0
