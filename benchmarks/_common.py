@@ -97,3 +97,28 @@ def member_scores(ens, x, y, rows) -> dict:
             "worst_p95": float(p95.max()),
             "cell_p95_min_median_max": [float(v) for v in np.quantile(p95, [0, 0.5, 1])],
             "near_xy_worst_p95": float(p95[near].max())}
+
+
+def split_scores(summary: dict) -> dict:
+    """The figures a benchmark prints of a :func:`surrogate.metrics.error_summary`: overall
+    median, worst median and worst p95 (with their cells) and the cells at the 1.5 %
+    median target."""
+    import numpy as np
+
+    med = np.array(list(summary["median"].values()))
+    p95 = np.array(list(summary["p95"].values()))
+    cols = list(summary["median"])
+    return {"overall_median": float(summary["overall_median"]),
+            "worst_median": float(summary["worst_median"]),
+            "worst_median_cell": cols[int(med.argmax())],
+            "worst_p95": float(summary["worst_p95"]),
+            "worst_p95_cell": cols[int(p95.argmax())],
+            "cells_at_median_target": int((med <= 0.015).sum()), "n_cells": len(med)}
+
+
+def scores_line(name: str, sc: dict, width: int = 10) -> str:
+    """One printed line of :func:`split_scores`."""
+    return (f"{name:>{width}}: overall median {100 * sc['overall_median']:.3f} %, worst "
+            f"median {100 * sc['worst_median']:.2f} % ({sc['worst_median_cell']}), worst p95 "
+            f"{100 * sc['worst_p95']:.2f} % ({sc['worst_p95_cell']}), cells at the median "
+            f"target {sc['cells_at_median_target']}/{sc['n_cells']}")

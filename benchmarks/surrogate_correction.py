@@ -26,6 +26,7 @@ import time
 from dataclasses import replace
 
 import numpy as np
+from _common import scores_line, split_scores  # benchmarks/ sibling module
 
 from surrogate import domain
 from surrogate.correct import Correction, CorrectionConfig, apply, residual_table
@@ -39,17 +40,12 @@ FACTORS = (0.35, 0.5, 0.7, 1.0, 1.4, 2.0, 2.8)
 K_VALUES = (1, 2, 4, 6, 8, 12, 16, 32)
 
 
-def _scores(y: np.ndarray, log_pred: np.ndarray) -> dict:
-    s = error_summary(y, np.exp(log_pred))
-    med = np.array(list(s["median"].values()))
-    return {"overall_median": s["overall_median"], "worst_median": s["worst_median"],
-            "worst_p95": s["worst_p95"], "cells_at_median_target": int((med <= 0.015).sum())}
-
-
 def _line(name: str, sc: dict) -> str:
-    return (f"{name:>42}: overall median {100 * sc['overall_median']:.3f} %, worst median "
-            f"{100 * sc['worst_median']:.2f} %, worst p95 {100 * sc['worst_p95']:.2f} %, "
-            f"cells {sc['cells_at_median_target']}/184")
+    return scores_line(name, sc, 42)
+
+
+def _scores(y: np.ndarray, log_pred: np.ndarray) -> dict:
+    return split_scores(error_summary(y, np.exp(log_pred)))
 
 
 def main() -> None:

@@ -3,11 +3,14 @@ its surest scenarios would give.
 
 Run: python benchmarks/surrogate_split_errors.py [--model SOIL_ID_OR_DIR]
                                                 [--data DIR] [--train-every K]
+                                                [--with-correction]
 
 1. Overall median, worst median, worst p95 and the cells at the median target on the
    training rows (every K-th, default 4), the validation rows and the test rows. Training
    figures close to the test ones mean the network does not fit the rows it was trained
-   on any better than unseen ones: the error is not a generalisation gap.
+   on any better than unseen ones: the error is not a generalisation gap. This is scored
+   on the network alone: a residual correction (``surrogate correct``) is built from the
+   training rows and would give them back nearly exactly (``--with-correction`` keeps it).
 2. Selective prediction on the test split: serve the scenarios whose largest ensemble
    spread (or largest calibrated half-width) is below its q-quantile, send the rest to the
    full solver; the served scenarios' worst p95, worst median and overall median.
@@ -20,25 +23,14 @@ from __future__ import annotations
 import argparse
 
 import numpy as np
+from _common import scores_line, split_scores  # benchmarks/ sibling module
 
-from surrogate import domain
 from surrogate.dataset import arrays, load_dataset
 from surrogate.metrics import error_summary, relative_error
 from surrogate.predict import load_model
 from surrogate.train import split_labels
 
 SERVED = (1.0, 0.95, 0.9, 0.8, 0.7, 0.5)
-
-
-def _line(name: str, n: int, summary: dict) -> str:
-    med = np.array(list(summary["median"].values()))
-    p95 = np.array(list(summary["p95"].values()))
-    return (f"{name:>10} ({n:6d} scenarios): overall median "
-            f"{100 * summary['overall_median']:.3f} %, worst median "
-            f"{100 * summary['worst_median']:.2f} % ({domain.OUTPUT_COLUMNS[med.argmax()]}), "
-            f"worst p95 {100 * summary['worst_p95']:.2f} % "
-            f"({domain.OUTPUT_COLUMNS[p95.argmax()]}), cells at the median target "
-            f"{int((med <= 0.015).sum())}/{len(med)}")
 
 
 def main() -> None:
@@ -48,8 +40,14 @@ def main() -> None:
                    help="the model's training set")
     p.add_argument("--train-every", type=int, default=4,
                    help="score every K-th training row (4)")
+    p.add_argument("--with-correction", action="store_true",
+                   help="keep the model's residual correction (it reproduces the training "
+                   "rows it was built from)")
     args = p.parse_args()
     model = load_model(args.model)
+    if model.correction is not None and not args.with_correction:
+        model.correction = None
+        print("scoring the network alone (the model's residual correction left out)")
     df = load_dataset(args.data)
     lab = split_labels(df, model.meta["split"])
     s, c, y = arrays(df)
@@ -60,7 +58,8 @@ def main() -> None:
         if name == "train":
             rows = rows[::args.train_every]
         pred = model.predict_arrays(s[rows], c[rows])
-        print(_line(name, len(rows), error_summary(y[rows], pred.value_m_s)))
+        print(scores_line(f"{name} ({len(rows):6d} scenarios)",
+                          split_scores(error_summary(y[rows], pred.value_m_s)), 29))
         if name == "test":
             test_pred, test_rows = pred, rows
     err = relative_error(y[test_rows], test_pred.value_m_s)
