@@ -4,6 +4,7 @@ Run: python benchmarks/bench_surrogate.py [--model SOIL_ID_OR_DIR] [--repeat N] 
                                          [--threads T] [--hidden 256,256,256,256]
                                          [--members M] [--features physics|modal]
                                          [--heads component] [--trunk-layers K]
+                                         [--against SOIL_ID_OR_DIR]
 
 Prints the median wall time of ``model.predict([scenario])`` (all 23 distances, PPV and
 KB_F,max, x/y/z/max, domain check and uncertainty, Result objects built) and the
@@ -18,7 +19,10 @@ or deeper one would cost before training it, ``--features`` one of another input
 feature set (with the default widths unless ``--hidden`` is given), ``--heads component``
 (and ``--trunk-layers``) one with a head each for x, y and z on a shared trunk. For a
 checkpoint with a residual correction (``surrogate correct``) it also alternates batched
-calls with and without it, and times one scenario's lookup.
+calls with and without it, and times one scenario's lookup. ``--against`` alternates, call
+by call, one scenario and the batch with another checkpoint (each as served, its correction
+included) and prints the ratios: what replacing one registered model by another costs,
+measured in one run on a noisy host.
 """
 
 from __future__ import annotations
@@ -77,6 +81,20 @@ def alternated(model, scenarios, repeat: int) -> tuple[float, float]:
     return statistics.median(times[default][1:]), statistics.median(times[0][1:])
 
 
+def against(models: dict, scenarios, repeat: int) -> dict[str, float]:
+    """Median times (s) of ``model.predict(scenarios)`` for each named model, the models
+    alternated call by call (after one untimed call each)."""
+    for m in models.values():
+        m.predict(scenarios)
+    times: dict[str, list[float]] = {name: [] for name in models}
+    for _ in range(repeat):
+        for name, m in models.items():
+            t0 = time.perf_counter()
+            m.predict(scenarios)
+            times[name].append(time.perf_counter() - t0)
+    return {name: statistics.median(ts) for name, ts in times.items()}
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--model", default=None, help="soil id or checkpoint directory")
@@ -93,6 +111,8 @@ def main() -> None:
                    help="time an untrained ensemble with these heads (x, y, z outputs only)")
     p.add_argument("--trunk-layers", type=int, default=None,
                    help="hidden layers the --heads share (all but the last two)")
+    p.add_argument("--against", default=None, metavar="SOIL_ID_OR_DIR",
+                   help="another checkpoint, alternated call by call with the model")
     args = p.parse_args()
     if args.members is not None and not args.hidden:
         p.error("--members applies to the --hidden ensemble; give --hidden too")
@@ -156,6 +176,23 @@ def main() -> None:
         s1, c1 = domain.scenario_inputs(one)
         t_one = median_time(lambda: corr(s1, c1), args.repeat)
         print(f"  one scenario's lookup: {1e3 * t_one:.3f} ms")
+    if args.against is not None:
+        from surrogate.predict import load_model
+
+        other = load_model(args.against)
+        ocfg = other.ensemble.config
+        print(f"against {args.against}: {ocfg.n_members} members x hidden {list(ocfg.hidden)}, "
+              f"heads {ocfg.heads!r}, correction {other.correction is not None}; "
+              "alternated call by call:")
+        pair = {"model": model, "against": other}
+        for label, scen, n in (("single scenario", one, args.repeat),
+                               (f"batch of {args.batch}", many, reps)):
+            t = against(pair, scen, n)
+            rate = (f"{1e3 * t['model']:.3f} ms against {1e3 * t['against']:.3f} ms"
+                    if len(scen) == 1 else
+                    f"{len(scen) / t['model']:.0f} against {len(scen) / t['against']:.0f} "
+                    "scenarios/s")
+            print(f"  {label:22s} {rate} (time x {t['model'] / t['against']:.2f})")
 
 
 if __name__ == "__main__":

@@ -420,7 +420,9 @@ def replace_dir(src: Path, dst: Path) -> None:
         shutil.rmtree(old, ignore_errors=True)
 
 
-def _refuse(path: Path, why: str) -> InputError:
+def refusal(path: Path, why: str) -> InputError:
+    """The error for a file or directory that is not a usable checkpoint (why names the
+    defect); shared by the weights (here) and the correction table (predict.py)."""
     return InputError(f"model {str(path)!r} is not a usable surrogate checkpoint: {why}")
 
 
@@ -429,29 +431,29 @@ def read_meta(ckpt_dir: str | Path) -> dict:
     d = Path(ckpt_dir)
     mp = d / META_FILE
     if not d.is_dir():
-        raise _refuse(d, f"expected a directory holding {META_FILE} and {SAFETENSORS_FILE} "
+        raise refusal(d, f"expected a directory holding {META_FILE} and {SAFETENSORS_FILE} "
                          f"or {TORCH_FILE}")
     if not mp.is_file():
-        raise _refuse(d, f"{META_FILE} is missing")
+        raise refusal(d, f"{META_FILE} is missing")
     try:
         meta = json.loads(mp.read_text(encoding="utf-8"))
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise _refuse(d, f"{META_FILE} does not parse as JSON ({exc})") from None
+        raise refusal(d, f"{META_FILE} does not parse as JSON ({exc})") from None
     fmt = meta.get("format") if isinstance(meta, dict) else None
     if fmt != FORMAT:
-        raise _refuse(d, f"{META_FILE} has format = {fmt!r}; expected {FORMAT!r}")
+        raise refusal(d, f"{META_FILE} has format = {fmt!r}; expected {FORMAT!r}")
     if meta.get("format_version") not in READ_FORMAT_VERSIONS:
-        raise _refuse(d, f"format_version = {meta.get('format_version')!r}; this code reads "
+        raise refusal(d, f"format_version = {meta.get('format_version')!r}; this code reads "
                          f"format_version {' and '.join(map(str, READ_FORMAT_VERSIONS))} "
                          "(retrain or use a matching version)")
     w = meta.get("weights")
     if (not isinstance(w, dict) or w.get("file") not in (SAFETENSORS_FILE, TORCH_FILE)
             or not isinstance(w.get("sha256"), str)):
-        raise _refuse(d, f"{META_FILE}: weights must name {SAFETENSORS_FILE} or {TORCH_FILE} "
+        raise refusal(d, f"{META_FILE}: weights must name {SAFETENSORS_FILE} or {TORCH_FILE} "
                          "with its sha256")
     for key in ("architecture", "bounds", "soil"):
         if key not in meta:
-            raise _refuse(d, f"{META_FILE}: {key!r} is missing")
+            raise refusal(d, f"{META_FILE}: {key!r} is missing")
     return meta
 
 
@@ -462,24 +464,24 @@ def _read_state(path: Path, fname: str) -> dict[str, torch.Tensor]:
             from safetensors import SafetensorError
             from safetensors.torch import load_file
         except ImportError:
-            raise _refuse(path, f"{fname} needs the safetensors package "
+            raise refusal(path, f"{fname} needs the safetensors package "
                                 "(pip install safetensors)") from None
         try:
             return load_file(str(wp))
         except (SafetensorError, OSError, ValueError) as exc:
-            raise _refuse(path, f"{fname} cannot be read ({exc})") from None
+            raise refusal(path, f"{fname} cannot be read ({exc})") from None
     # torch.save writes a zip archive; anything else (a bare pickle, a truncated file) is
     # refused before torch sees it, and weights_only=True admits tensors and containers only.
     if not zipfile.is_zipfile(wp):
-        raise _refuse(path, f"{fname} is not a torch zip archive")
+        raise refusal(path, f"{fname} is not a torch zip archive")
     try:
         state = torch.load(wp, map_location="cpu", weights_only=True)
     except Exception as exc:  # noqa: BLE001 - UnpicklingError, RuntimeError, EOFError, ...
-        raise _refuse(path, f"{fname} is not a plain tensor state_dict "
+        raise refusal(path, f"{fname} is not a plain tensor state_dict "
                             f"({type(exc).__name__}: {str(exc).splitlines()[0][:200]})") from None
     if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor)
                                               for v in state.values()):
-        raise _refuse(path, f"{fname} does not hold a state_dict of tensors")
+        raise refusal(path, f"{fname} does not hold a state_dict of tensors")
     return state
 
 
@@ -490,10 +492,10 @@ def load_checkpoint(ckpt_dir: str | Path) -> tuple[Ensemble, dict]:
     fname = meta["weights"]["file"]
     wp = d / fname
     if not wp.is_file():
-        raise _refuse(d, f"{fname} is missing")
+        raise refusal(d, f"{fname} is missing")
     digest = _sha256(wp)
     if digest != meta["weights"]["sha256"]:
-        raise _refuse(d, f"{fname} has SHA-256 {digest[:12]}..., meta.json records "
+        raise refusal(d, f"{fname} has SHA-256 {digest[:12]}..., meta.json records "
                          f"{meta['weights']['sha256'][:12]}... (truncated or replaced file)")
     arch = dict(meta["architecture"])
     try:
@@ -504,13 +506,13 @@ def load_checkpoint(ckpt_dir: str | Path) -> tuple[Ensemble, dict]:
                              heads=arch.get("heads", "none"),
                              trunk_layers=arch.get("trunk_layers"))
     except (KeyError, TypeError, InputError) as exc:
-        raise _refuse(d, f"{META_FILE}: bad architecture ({exc})") from None
+        raise refusal(d, f"{META_FILE}: bad architecture ({exc})") from None
     state = _read_state(d, fname)
     model = Ensemble(config)
     expected = {k: v.shape for k, v in model.state_dict().items()}
     got = {k: tuple(v.shape) for k, v in state.items()}
     if set(got) != set(expected) or any(tuple(expected[k]) != got[k] for k in got):
-        raise _refuse(d, f"{fname}: tensor names or shapes do not match the architecture")
+        raise refusal(d, f"{fname}: tensor names or shapes do not match the architecture")
     model.load_state_dict({k: v.to(torch.float32) for k, v in state.items()})
     model.eval()
     return model, meta
@@ -535,7 +537,7 @@ def resolve_model_path(soil_or_path: str | Path) -> Path:
         if p.is_file():
             if p.name in (META_FILE, SAFETENSORS_FILE, TORCH_FILE):
                 return p.parent
-            raise _refuse(p, f"expected a checkpoint directory (with {META_FILE}), "
+            raise refusal(p, f"expected a checkpoint directory (with {META_FILE}), "
                              "not a single file")
         return p
     reg = models_dir() / str(soil_or_path)

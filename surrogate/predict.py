@@ -38,7 +38,7 @@ import torch
 from highfi.errors import InputError
 from highfi.scenario import Result, Scenario
 from surrogate import correct, domain
-from surrogate.model import Ensemble, _refuse, load_checkpoint, resolve_model_path
+from surrogate.model import Ensemble, load_checkpoint, refusal, resolve_model_path
 
 N_D = len(domain.DISTANCES)
 CHUNK_ROWS = 512       # rows per forward pass in batched prediction
@@ -330,5 +330,5 @@ def load_correction(path: Path, meta: dict) -> correct.Correction | None:
                              "its sha256")
         table = correct.load_table(Path(path) / doc["file"], config, doc["sha256"])
     except InputError as exc:
-        raise _refuse(Path(path), str(exc)) from None
+        raise refusal(Path(path), str(exc)) from None
     return correct.Correction(table, domain.bounds_from_json(meta["bounds"]))
