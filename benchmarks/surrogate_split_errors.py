@@ -46,7 +46,7 @@ def main() -> None:
     args = p.parse_args()
     model = load_model(args.model)
     if model.correction is not None and not args.with_correction:
-        model.correction = None
+        model = model.network_alone()
         print("scoring the network alone (the model's residual correction left out)")
     df = load_dataset(args.data)
     lab = split_labels(df, model.meta["split"])

@@ -189,15 +189,19 @@ class Correction:
                 continue
             self._trees.append((cKDTree(table.u[rows].astype(np.float64)), table.q[rows]))
 
-    def __call__(self, shape_idx: np.ndarray, cont: np.ndarray) -> np.ndarray:
+    def __call__(self, shape_idx: np.ndarray, cont: np.ndarray, *,
+                 dispersion: bool = False) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
         """ln corrections (n, 138) at (shape index (n,), continuous SI inputs (n, 4)); an
         input outside the bounds is looked up at the nearest point of the box (such a
-        scenario is not ``in_domain`` anyway)."""
+        scenario is not ``in_domain`` anyway). With ``dispersion``, also the weighted
+        standard deviation (n, 138, ln) of those k residuals about their weighted mean:
+        where the neighbours disagree, the estimate is less sure (:func:`interval_scale`)."""
         shape_idx = np.asarray(shape_idx)
         lo, hi = np.array([self.bounds[name] for name in domain.CONTINUOUS]).T
         u = scaled_inputs(np.clip(cont, lo, hi), self.bounds, self.config.scales)
         out = np.zeros((len(u), N_COMP), dtype=np.float32)
-        k = self.config.k
+        disp = np.zeros((len(u), N_COMP), dtype=np.float32) if dispersion else None
+        k, step = self.config.k, np.float32(self.config.step)
         for s, tree in enumerate(self._trees):
             if tree is None:
                 continue
@@ -208,19 +212,33 @@ class Correction:
             d, i = kd.query(u[q], k=k)
             d, i = d.reshape(len(q), k), i.reshape(len(q), k)
             w = 1.0 / (d + EPS)
-            w *= self.config.step / w.sum(axis=1, keepdims=True)   # weights x ln per step
+            w /= w.sum(axis=1, keepdims=True)
             w = w.astype(np.float32)[:, None, :]
             for a in range(0, len(q), BLOCK_ROWS):   # (rows, 1, k) @ (rows, k, 138)
                 b = slice(a, a + BLOCK_ROWS)
-                out[q[b]] = np.matmul(w[b], steps[i[b]].astype(np.float32))[:, 0]
-        return out
+                near = steps[i[b]].astype(np.float32)             # in steps, |.| <= 127
+                mean = np.matmul(w[b], near)[:, 0]
+                out[q[b]] = mean * step
+                if disp is not None:   # E[r^2] - E[r]^2, exact enough in steps of float32
+                    np.square(near, out=near)
+                    var = np.matmul(w[b], near)[:, 0] - np.square(mean)
+                    disp[q[b]] = np.sqrt(np.maximum(var, 0.0)) * step
+        return out if disp is None else (out, disp)
 
 
-def apply(correction: Correction | None, mean: np.ndarray, shape_idx, cont) -> None:
-    """Add ``correction`` at these scenarios to the ln ensemble mean ``mean`` (n, 184,
-    float32) in place (:func:`add`)."""
-    if correction is not None and len(mean):
-        add(mean, correction(shape_idx, cont))
+def interval_scale(spread: np.ndarray, dispersion: np.ndarray) -> np.ndarray:
+    """The scale of a corrected prediction's calibrated interval (n, 184, ln): the members'
+    ``spread`` (n, 184) and the neighbours' ``dispersion`` (n, 138, :meth:`Correction.__call__`)
+    added in quadrature; a "max" column takes the largest dispersion of its components.
+    On the ducarne2017 test split (three members with heads) it holds 95 % like the spread
+    alone with a mean ln half-width 43 % smaller (``benchmarks/surrogate_interval.py``;
+    docs/surrogate.md, "Session 25")."""
+    n_i, n_c, n_d = _LAYOUT.shape
+    d = np.empty_like(spread)
+    block = d.reshape(len(d), n_i, n_c, n_d)
+    block[:, :, :-1] = dispersion.reshape(len(d), n_i, n_c - 1, n_d)
+    np.amax(block[:, :, :-1], axis=2, out=block[:, :, -1])
+    return np.hypot(spread, d, out=d)
 
 
 def add(mean: np.ndarray, estimate: np.ndarray) -> None:

@@ -17,10 +17,12 @@ the validation split at training time). Outside it the caller should fall back t
 The spread of five members is not itself a calibrated error bar (on the ducarne2017 test
 split, +-2 spreads held the full solver's value in 73-77 % of cases). Checkpoints carry a
 split-conformal factor per output (``meta["interval"]``, from the validation split):
-value x exp(+-factor x spread) is the calibrated interval (95 % by default), given as
+value x exp(+-factor x scale) is the calibrated interval (95 % by default), given as
 ``Prediction.half_width_ln`` and in ``Result.uncertainty`` as ``ppv_rel_95`` /
 ``kbf_max_rel_95`` (its ln half-width for the "max" component per distance; the suffix is
-the level in per cent).
+the level in per cent). The scale (``meta["interval"]["scale"]``, :data:`INTERVAL_SCALES`)
+is the spread, or for a corrected checkpoint calibrated since session 25 the spread and
+the dispersion of the neighbours' residuals in quadrature (``correct.interval_scale``).
 
 The hot path avoids pandas and builds one batch for one forward pass (torch.inference_mode).
 """
@@ -46,6 +48,10 @@ FEATURE_ROWS = 16_384  # rows whose input features are computed at once (numpy) 
 #                        their forward passes (torch only, no numpy call in between)
 NUMPY_ROWS = 4         # up to this many rows, the network's pass in numpy (FoldedEnsemble.
 #                        forward_numpy: faster than torch for up to 4 rows, slower from 8)
+#: What the calibrated interval's factors multiply (``meta["interval"]["scale"]``; a
+#: checkpoint calibrated before session 25 has no key: "spread"): the members' spread, or
+#: the spread and the correction's neighbour dispersion in quadrature (needs the correction)
+INTERVAL_SCALES = ("spread", "spread and neighbours")
 N_C = len(domain.OUT_COMPONENTS)
 N_I = len(domain.INDICATORS)
 # the layout _torch_mean_spread relies on: 184 = indicator x (x, y, z, max) x distance,
@@ -60,13 +66,16 @@ class Prediction:
     """Batched prediction as arrays. ``value_m_s`` (n, 184) geometric ensemble mean (m/s),
     ``spread`` (n, 184) std of ln over the members (-), ``in_box`` / ``in_domain`` (n,),
     ``half_width_ln`` (n, 184) ln half-width of the calibrated interval (None for a
-    checkpoint without calibration)."""
+    checkpoint without calibration), ``scale`` (n, 184) what the interval's factors
+    multiply (:data:`INTERVAL_SCALES`; the spread itself unless the model's interval scale
+    is "spread and neighbours")."""
 
     value_m_s: np.ndarray
     spread: np.ndarray
     in_box: np.ndarray
     in_domain: np.ndarray
     half_width_ln: np.ndarray | None = None
+    scale: np.ndarray | None = None
 
 
 @contextlib.contextmanager
@@ -175,6 +184,20 @@ class SurrogateModel:
             np.asarray(interval["factor"], dtype=np.float32) if interval.get("factor") else None)
         if self.interval_factor is None:
             self.interval_level = None
+        self.interval_scale: str = interval.get("scale", INTERVAL_SCALES[0])
+        if self.interval_scale not in INTERVAL_SCALES:
+            raise InputError(f"meta.json: interval scale = {self.interval_scale!r}; this code "
+                             f"knows {' and '.join(map(repr, INTERVAL_SCALES))}")
+        if self.interval_scale != INTERVAL_SCALES[0] and correction is None:
+            # the network of a corrected checkpoint without its correction: its factors
+            # belong to another scale, so no interval rather than a wrong one
+            self.interval_scale, self.interval_factor, self.interval_level = (
+                INTERVAL_SCALES[0], None, None)
+
+    def network_alone(self) -> SurrogateModel:
+        """The same ensemble without the residual correction (and so without an interval
+        calibrated on the correction's dispersion): what the network itself predicts."""
+        return SurrogateModel(self.ensemble, self.meta, self.path)
 
     @property
     def features(self) -> str:
@@ -209,8 +232,11 @@ class SurrogateModel:
         # the residual correction's lookup (numpy and scipy, which release the GIL) runs
         # in a thread of its own while torch runs the network's passes
         estimate = None
+        # the neighbours' dispersion, when the interval is scaled by it
+        dispersion = self.interval_scale != INTERVAL_SCALES[0]
         if self.correction is not None and n > NUMPY_ROWS and self.background_correction:
-            estimate = _background().submit(self.correction, shape_idx, cont)
+            estimate = _background().submit(self.correction, shape_idx, cont,
+                                            dispersion=dispersion)
         if n <= NUMPY_ROWS:
             x = domain.features(shape_idx, cont, np.float32, self.features)
             _mean_spread(domain.complete_outputs(self._net.forward_numpy(x)), mean, spread)
@@ -227,17 +253,24 @@ class SurrogateModel:
                         block = slice(b, min(b + CHUNK_ROWS, end))
                         _torch_mean_spread(self._net(x[b - a:block.stop - a]), mean_t[block],
                                            spread_t[block])
-        if estimate is not None:
-            correct.add(mean, estimate.result())
-        else:
-            correct.apply(self.correction, mean, shape_idx, cont)
+        scale = spread
+        if self.correction is not None:
+            if estimate is not None:
+                estimate = estimate.result()
+            elif n:
+                estimate = self.correction(shape_idx, cont, dispersion=dispersion)
+            if estimate is not None:
+                if dispersion:
+                    estimate, disp = estimate
+                    scale = correct.interval_scale(spread, disp)
+                correct.add(mean, estimate)
         value = np.exp(mean, dtype=np.float64)
         in_box = domain.in_box(cont, self.bounds)
         ok = in_box & (spread.max(axis=1) <= self.spread_threshold)
         if vehicle_ok is not None:
             ok &= vehicle_ok
-        half = None if self.interval_factor is None else spread * self.interval_factor
-        return Prediction(value, spread, in_box, ok, half)
+        half = None if self.interval_factor is None else scale * self.interval_factor
+        return Prediction(value, spread, in_box, ok, half, scale)
 
     # -- scenarios ---------------------------------------------------------------------
     def _check_soil(self, scenarios) -> None:
@@ -313,7 +346,15 @@ def load_model(soil_or_path: str | Path) -> SurrogateModel:
     ValueError) for anything that is not such a checkpoint, without executing it."""
     path = resolve_model_path(soil_or_path)
     ensemble, meta = load_checkpoint(path)
-    return SurrogateModel(ensemble, meta, path, load_correction(path, meta))
+    correction = load_correction(path, meta)
+    scale = (meta.get("interval") or {}).get("scale", INTERVAL_SCALES[0])
+    if scale not in INTERVAL_SCALES:
+        raise refusal(path, f"meta.json: interval scale = {scale!r}; this code knows "
+                            f"{' and '.join(map(repr, INTERVAL_SCALES))}")
+    if scale != INTERVAL_SCALES[0] and correction is None:
+        raise refusal(path, f"meta.json: the interval is calibrated on {scale!r}, which "
+                            "needs the residual correction (surrogate correct), and there is none")
+    return SurrogateModel(ensemble, meta, path, correction)
 
 
 def load_correction(path: Path, meta: dict) -> correct.Correction | None:

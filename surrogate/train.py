@@ -507,13 +507,17 @@ def held_out_meta(ens: Ensemble, meta: dict, shape_idx, cont, y, va, te, *,
     ``te``: the spread threshold of ``in_domain`` (``spread_factor`` x the
     ``spread_quantile`` of the validation scenarios' largest spread), the calibrated
     interval (validation) and the test metrics. Returns a copy of ``meta`` with them."""
+    from surrogate.predict import INTERVAL_SCALES
+
     meta = copy.deepcopy(meta)
+    # the interval's scale: with a correction, the spread and the neighbours' dispersion
+    scale = INTERVAL_SCALES[0] if correction is None else INTERVAL_SCALES[1]
     # the threshold only sets in_domain; values and spreads do not depend on it
-    val = SurrogateModel(ens, meta | {"spread_threshold": math.inf},
+    val = SurrogateModel(ens, meta | {"spread_threshold": math.inf, "interval": {"scale": scale}},
                          correction=correction).predict_arrays(shape_idx[va], cont[va])
     meta["spread_threshold"] = float(spread_factor * np.quantile(val.spread.max(axis=1),
                                                                  spread_quantile))
-    meta["interval"] = interval_from_prediction(val, y[va], level)
+    meta["interval"] = interval_from_prediction(val, y[va], level, scale)
     if len(te):
         pred = SurrogateModel(ens, meta, correction=correction).predict_arrays(
             shape_idx[te], cont[te])
@@ -531,21 +535,25 @@ def held_out_meta(ens: Ensemble, meta: dict, shape_idx, cont, y, va, te, *,
 
 def interval_calibration(model: SurrogateModel, shape_idx, cont, y, level: float) -> dict:
     """The calibrated interval of a model (``meta["interval"]``): per output, the
-    split-conformal factor (:func:`surrogate.metrics.conformal_factor`) on the ensemble
-    spread of the given scenarios, which must be ones the network never trained on (the
-    validation split). value x exp(+-factor x spread) then holds the full solver's value
-    with probability ``level`` for a scenario drawn like them."""
-    return interval_from_prediction(model.predict_arrays(shape_idx, cont), y, level)
+    split-conformal factor (:func:`surrogate.metrics.conformal_factor`) on the model's
+    interval scale (its ``interval_scale``: the ensemble spread, or that and the
+    correction's neighbour dispersion) at the given scenarios, which must be ones the
+    network never trained on (the validation split). value x exp(+-factor x scale) then
+    holds the full solver's value with probability ``level`` for a scenario drawn like
+    them."""
+    return interval_from_prediction(model.predict_arrays(shape_idx, cont), y, level,
+                                    model.interval_scale)
 
 
-def interval_from_prediction(pred, y, level: float) -> dict:
+def interval_from_prediction(pred, y, level: float, scale: str = "spread") -> dict:
     """:func:`interval_calibration` from the model's prediction ``pred``
-    (``SurrogateModel.predict_arrays``) of the scenarios whose full-solver values are
-    ``y`` (n, 184, m/s)."""
+    (``SurrogateModel.predict_arrays``, whose ``scale`` is the interval scale named
+    ``scale``: ``surrogate.predict.INTERVAL_SCALES``) of the scenarios whose full-solver
+    values are ``y`` (n, 184, m/s)."""
     err = np.abs(np.log(pred.value_m_s / y))
-    factor = conformal_factor(err, pred.spread, level)
+    factor = conformal_factor(err, pred.spread if pred.scale is None else pred.scale, level)
     doc = {"level": float(level), "calibrated_on": "validation", "n_scenarios": int(len(y)),
-           "factor": [float(f) for f in factor]}
+           "scale": scale, "factor": [float(f) for f in factor]}
     if not np.all(np.isfinite(factor)):
         doc["factor"] = None   # no interval rather than an infinite one
         doc["note"] = (f"{len(y)} validation scenarios are too few for a {100 * level:g} % "

@@ -45,15 +45,18 @@ def _random_cont(rng, n, bounds=BOUNDS) -> np.ndarray:
     return np.exp(rng.uniform(np.log(lo), np.log(hi), (n, len(lo))))
 
 
-def _brute_force(table: ResidualTable, shape_idx, cont, bounds) -> np.ndarray:
+def _brute_force(table: ResidualTable, shape_idx, cont, bounds, *, dispersion=False):
     """The k nearest rows of the same shape by a full sort of all distances, computed from
-    the inputs' definition (log axes, 0-1 over the bounds, times the scales)."""
+    the inputs' definition (log axes, 0-1 over the bounds, times the scales): their
+    weighted mean residual, and with ``dispersion`` also their weighted standard deviation
+    about it (computed as the root of the weighted mean square deviation)."""
     cfg = table.config
     lo, hi = np.array([bounds[k] for k in domain.CONTINUOUS]).T
     c = np.clip(cont, lo, hi)
     uq = (np.log(c) - np.log(lo)) / (np.log(hi) - np.log(lo)) * np.array(cfg.scales)
     res = table.q.astype(np.float64) * cfg.step
     out = np.zeros((len(cont), res.shape[1]))
+    disp = np.zeros_like(out)
     for n in range(len(cont)):
         rows = np.flatnonzero(table.shape_idx == shape_idx[n])
         if len(rows) < cfg.k:
@@ -62,7 +65,8 @@ def _brute_force(table: ResidualTable, shape_idx, cont, bounds) -> np.ndarray:
         near = np.argsort(d, kind="stable")[:cfg.k]
         w = 1 / (d[near] + EPS)
         out[n] = w @ res[rows[near]] / w.sum()
-    return out
+        disp[n] = np.sqrt(w @ (res[rows[near]] - out[n]) ** 2 / w.sum())
+    return (out, disp) if dispersion else out
 
 
 def test_the_estimate_is_the_weighted_mean_of_the_nearest_residuals():
@@ -82,6 +86,12 @@ def test_the_estimate_is_the_weighted_mean_of_the_nearest_residuals():
     want = _brute_force(table, q_shape, q_cont, BOUNDS)
     np.testing.assert_allclose(got, want, rtol=0, atol=1e-6)
     assert np.all(got[q_shape == 2] == 0) and np.any(got[q_shape < 2] != 0)
+    # the neighbours' dispersion: the same estimate, and their weighted standard deviation
+    got2, disp = corr(q_shape, q_cont, dispersion=True)
+    want2, want_disp = _brute_force(table, q_shape, q_cont, BOUNDS, dispersion=True)
+    np.testing.assert_array_equal(got2, got)
+    np.testing.assert_allclose(disp, want_disp, rtol=0, atol=2e-5)
+    assert np.all(disp[q_shape == 2] == 0) and np.median(disp[q_shape < 2]) > 0.02
     # at a stored scenario its own residual dominates (its distance is float16 rounding)
     at_rows = corr(shape_idx[:50], cont[:50])
     own = table.residuals()[:50]
@@ -208,6 +218,70 @@ def test_the_corrected_prediction(toy, tmp_path):
     assert "correction" not in removed and load_model(tmp_path / "removed").correction is None
     assert removed["metrics"] == json.loads((plain / "meta.json").read_text())["metrics"]
     assert not (tmp_path / "removed" / RESIDUALS_FILE).exists()
+
+
+def test_the_corrected_interval_is_scaled_by_the_neighbours_too(toy, tmp_path):
+    """A corrected checkpoint's interval multiplies the members' spread and the
+    neighbours' dispersion in quadrature ("max": the largest of its components'), its
+    factors the split-conformal order statistic on the validation split; older
+    corrected checkpoints (no "scale") keep the spread; the network alone has no interval."""
+    from surrogate.predict import INTERVAL_SCALES
+    data, df, plain = toy
+    s, c, y = arrays(df)
+    out = tmp_path / "corrected"
+    meta = correct_dir(plain, data, out, echo=None)
+    model, base = load_model(out), load_model(plain)
+    assert meta["interval"]["scale"] == INTERVAL_SCALES[1] == model.interval_scale
+    assert base.interval_scale == "spread"
+    factor = np.asarray(meta["interval"]["factor"])
+
+    def scale_of(m, rows):
+        spread = m.predict_arrays(s[rows], c[rows]).spread.astype(np.float64)
+        _, d = m.correction(s[rows], c[rows], dispersion=True)
+        full = np.zeros_like(spread)
+        full[:, domain.COMPONENT_J] = d
+        for ind in domain.INDICATORS:
+            comps = [full[:, domain.output_block(ind, k)] for k in ("x", "y", "z")]
+            full[:, domain.output_block(ind, "max")] = np.max(comps, axis=0)
+        return np.sqrt(spread ** 2 + full ** 2)
+
+    for rows in (slice(0, 3), slice(None)):          # the numpy pass and the torch pass
+        p = model.predict_arrays(s[rows], c[rows])
+        np.testing.assert_allclose(p.half_width_ln, factor * scale_of(model, rows),
+                                   rtol=1e-5, atol=1e-7)
+    inline = load_model(out)
+    inline.background_correction = False
+    np.testing.assert_array_equal(inline.predict_arrays(s, c).half_width_ln,
+                                  model.predict_arrays(s, c).half_width_ln)
+    # the factors: per output, the ceil((n + 1) 0.95)-th smallest |ln error| / scale
+    va = np.flatnonzero(split_labels(df, meta["split"]) == 1)
+    ratio = (np.abs(np.log(model.predict_arrays(s[va], c[va]).value_m_s / y[va]))
+             / scale_of(model, va))
+    kth = int(np.ceil((len(va) + 1) * 0.95))
+    np.testing.assert_allclose(factor, np.sort(ratio, axis=0)[kth - 1], rtol=1e-4)
+    # the network alone: the plain checkpoint's values, and no interval of another scale
+    alone = model.network_alone()
+    assert alone.correction is None and alone.interval_factor is None
+    np.testing.assert_array_equal(alone.predict_arrays(s, c).value_m_s,
+                                  base.predict_arrays(s, c).value_m_s)
+    assert alone.predict_arrays(s, c).half_width_ln is None
+    # a corrected checkpoint calibrated before the scale existed: factor x spread
+    path = out / "meta.json"
+    old = json.loads(path.read_text())
+    del old["interval"]["scale"]
+    path.write_text(json.dumps(old))
+    p = load_model(out).predict_arrays(s[:9], c[:9])
+    np.testing.assert_allclose(p.half_width_ln, factor * p.spread, rtol=1e-6)
+    # refused: an interval of the neighbours without a correction, or of an unknown scale
+    removed = correct_dir(out, data, tmp_path / "removed", remove=True, echo=None)
+    assert removed["interval"]["scale"] == "spread"
+    for change, match in (({"scale": INTERVAL_SCALES[1]}, "needs the residual correction"),
+                          ({"scale": "members"}, "interval scale = 'members'")):
+        bad = json.loads((tmp_path / "removed" / "meta.json").read_text())
+        bad["interval"].update(change)
+        (tmp_path / "removed" / "meta.json").write_text(json.dumps(bad))
+        with pytest.raises(InputError, match=match):
+            load_model(tmp_path / "removed")
 
 
 def test_a_bad_table_is_refused(toy, tmp_path):

@@ -835,9 +835,11 @@ def test_conformal_factor_is_the_order_statistic_and_covers():
     from surrogate.train import interval_calibration
 
     class Stub:
+        interval_scale = "spread"
+
         def predict_arrays(self, shape_idx, cont):
             return type("P", (), {"value_m_s": np.full((len(cont), 2), 1.1),
-                                  "spread": np.full((len(cont), 2), 0.1)})()
+                                  "spread": np.full((len(cont), 2), 0.1), "scale": None})()
 
     few = interval_calibration(Stub(), None, np.zeros((18, 4)), np.ones((18, 2)), 0.95)
     assert few["factor"] is None and "at least 19" in few["note"]
