@@ -347,14 +347,15 @@ def load_model(soil_or_path: str | Path) -> SurrogateModel:
     path = resolve_model_path(soil_or_path)
     ensemble, meta = load_checkpoint(path)
     correction = load_correction(path, meta)
-    scale = (meta.get("interval") or {}).get("scale", INTERVAL_SCALES[0])
-    if scale not in INTERVAL_SCALES:
-        raise refusal(path, f"meta.json: interval scale = {scale!r}; this code knows "
-                            f"{' and '.join(map(repr, INTERVAL_SCALES))}")
-    if scale != INTERVAL_SCALES[0] and correction is None:
-        raise refusal(path, f"meta.json: the interval is calibrated on {scale!r}, which "
-                            "needs the residual correction (surrogate correct), and there is none")
-    return SurrogateModel(ensemble, meta, path, correction)
+    try:   # SurrogateModel checks the interval's scale name
+        model = SurrogateModel(ensemble, meta, path, correction)
+    except InputError as exc:
+        raise refusal(path, str(exc)) from None
+    if model.interval_scale != (meta.get("interval") or {}).get("scale", INTERVAL_SCALES[0]):
+        raise refusal(path, f"meta.json: the interval is calibrated on "
+                            f"{meta['interval']['scale']!r}, which needs the residual "
+                            "correction (surrogate correct), and there is none")
+    return model
 
 
 def load_correction(path: Path, meta: dict) -> correct.Correction | None:
