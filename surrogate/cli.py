@@ -1,4 +1,5 @@
-"""Command line: ``surrogate dataset | train | predict | evaluate | retrain``.
+"""Command line: ``surrogate dataset | train | predict | evaluate | calibrate | pool |
+correct | experts | retrain``.
 
 Units people use at this edge (mm, km/h, mm/s). Bad input exits with status 2 and a
 one-line message naming the parameter, its value, the allowed range and the unit.
@@ -118,6 +119,7 @@ def _train_config(args):
                        loss=args.loss, features=args.features, outputs=args.outputs,
                        heads=args.heads, trunk_layers=args.trunk_layers,
                        seed=args.train_seed, init_seed=args.init_seed, threads=args.threads,
+                       shape=getattr(args, "shape", None),
                        max_seconds=None if args.max_minutes is None else 60 * check_range(
                            "--max-minutes", args.max_minutes, 0, 1e6, "min", lo_open=True))
 
@@ -244,6 +246,13 @@ def cmd_pool(args) -> int:
     return 0
 
 
+def cmd_experts(args) -> int:
+    from surrogate.experts import experts_dir
+
+    experts_dir(args.models, args.data, args.out)
+    return 0
+
+
 def cmd_correct(args) -> int:
     from surrogate.correct import CorrectionConfig, correct_dir
 
@@ -304,6 +313,10 @@ def build_parser() -> argparse.ArgumentParser:
                    "beside --out) and train from epoch 1; without it the same command goes "
                    "on from the last saved epoch")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--shape", choices=("flat-top", "half-sine", "watts"), default=None,
+                   help="train on the scenarios of this hump shape only (their split as in "
+                   "the whole set): the members of one shape, for surrogate experts "
+                   "(default: all shapes)")
     _add_training(p)
     p.set_defaults(func=cmd_train)
 
@@ -363,6 +376,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--remove", action="store_true",
                    help="write the checkpoint without a correction instead")
     p.set_defaults(func=cmd_correct)
+
+    p = sub.add_parser("experts", help="one model of an ensemble per hump shape: each "
+                       "scenario predicted by its own shape's checkpoint (surrogate train "
+                       "--shape S, each corrected or not); test figures of all shapes")
+    p.add_argument("models", type=Path, nargs="+", metavar="MODEL",
+                   help="checkpoint directories, one per hump shape (any order)")
+    p.add_argument("--data", type=Path, required=True, help="their training set")
+    p.add_argument("--out", type=Path, required=True,
+                   help="directory to write (atomically): meta.json and a copy of each "
+                   "checkpoint in <shape>/")
+    p.set_defaults(func=cmd_experts)
 
     p = sub.add_parser("retrain", help="new soil end to end: Green's functions, training "
                        "set, training, evaluation, registration (resumable)")

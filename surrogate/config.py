@@ -89,9 +89,17 @@ class TrainConfig:
     #                                   z the rest of their own (needs outputs="components")
     trunk_layers: int | None = None   # shared hidden layers with heads (None: all but the
     #                                   last two, at least one)
+    shape: str | None = None          # train on the scenarios of this hump shape only
+    #                                   (surrogate.domain.SHAPES; a member of an ensemble
+    #                                   per shape, surrogate.experts); None: all shapes
 
     def __post_init__(self) -> None:
+        from surrogate.domain import SHAPES  # domain imports this module
+
         object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
+        if self.shape is not None and self.shape not in SHAPES:
+            raise InputError(f"shape = {self.shape!r} is not known; allowed values: "
+                             f"{', '.join(SHAPES)}, or None (all shapes)")
         if self.loss not in LOSSES:
             raise InputError(f"loss = {self.loss!r} is not known; allowed values: "
                              f"{', '.join(LOSSES)}")
@@ -124,7 +132,7 @@ class TrainConfig:
     def to_json(self) -> dict:
         """The hyperparameters as stored in meta.json (``column_weights`` only when set,
         ``features`` only when not "physics", ``outputs`` only when not "all", ``heads``,
-        ``trunk_layers`` and ``init_seed`` only when set, so that older records compare
+        ``trunk_layers``, ``init_seed`` and ``shape`` only when set, so that older records compare
         equal)."""
         out = asdict(self) | {"hidden": list(self.hidden)}
         if self.features == "physics":
@@ -137,6 +145,8 @@ class TrainConfig:
             del out["trunk_layers"]
         if self.init_seed is None:
             del out["init_seed"]
+        if self.shape is None:
+            del out["shape"]
         if self.column_weights is None:
             del out["column_weights"]
         else:

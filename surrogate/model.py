@@ -59,8 +59,10 @@ FORMAT_VERSION = 5  # 2: 7 + 15 input features (physics features of domain.featu
 #                    3: architecture records its feature set ("physics" or "modal");
 #                    4: and its outputs ("all" 184 or "components" 138);
 #                    5: and its heads ("none", or "component" with trunk_layers)
-READ_FORMAT_VERSIONS = (2, 3, 4, 5)  # 2 is of the "physics" set; 2 and 3 predict "all";
-#                                      2-4 have no heads
+EXPERTS_FORMAT_VERSION = 6  # a directory of one checkpoint per hump shape (surrogate.experts)
+EXPERTS_KEY = "experts"     # its meta.json's map of the shapes' sub-directories
+READ_FORMAT_VERSIONS = (2, 3, 4, 5, 6)  # 2 is of the "physics" set; 2 and 3 predict "all";
+#                                         2-4 have no heads; 6 is an ensemble per shape
 META_FILE = "meta.json"
 SAFETENSORS_FILE = "model.safetensors"
 TORCH_FILE = "weights.pt"
@@ -426,8 +428,11 @@ def refusal(path: Path, why: str) -> InputError:
     return InputError(f"model {str(path)!r} is not a usable surrogate checkpoint: {why}")
 
 
-def read_meta(ckpt_dir: str | Path) -> dict:
-    """Parse and check meta.json of a checkpoint directory (format, version, weights entry)."""
+def read_meta(ckpt_dir: str | Path, *, experts: bool = False) -> dict:
+    """Parse and check meta.json of a checkpoint directory (format, version, weights entry).
+    An ensemble per hump shape (format version 6, :data:`EXPERTS_KEY`, surrogate.experts)
+    has no weights of its own: refused unless ``experts``, then returned as it is (its
+    shapes' checkpoints are read and checked by :func:`surrogate.experts.load_experts`)."""
     d = Path(ckpt_dir)
     mp = d / META_FILE
     if not d.is_dir():
@@ -446,6 +451,17 @@ def read_meta(ckpt_dir: str | Path) -> dict:
         raise refusal(d, f"format_version = {meta.get('format_version')!r}; this code reads "
                          f"format_version {' and '.join(map(str, READ_FORMAT_VERSIONS))} "
                          "(retrain or use a matching version)")
+    if (meta["format_version"] == EXPERTS_FORMAT_VERSION) != (EXPERTS_KEY in meta):
+        raise refusal(d, f"{META_FILE}: format_version {EXPERTS_FORMAT_VERSION} and "
+                         f"{EXPERTS_KEY!r} go together (an ensemble per hump shape)")
+    if EXPERTS_KEY in meta:
+        if not experts:
+            raise refusal(d, "it is an ensemble per hump shape (surrogate experts): load it "
+                             "with load_model, or give one of its shapes' sub-directories")
+        for key in ("bounds", "soil"):
+            if key not in meta:
+                raise refusal(d, f"{META_FILE}: {key!r} is missing")
+        return meta
     w = meta.get("weights")
     if (not isinstance(w, dict) or w.get("file") not in (SAFETENSORS_FILE, TORCH_FILE)
             or not isinstance(w.get("sha256"), str)):

@@ -40,7 +40,14 @@ import torch
 from highfi.errors import InputError
 from highfi.scenario import Result, Scenario
 from surrogate import correct, domain
-from surrogate.model import Ensemble, load_checkpoint, refusal, resolve_model_path
+from surrogate.model import (
+    EXPERTS_KEY,
+    Ensemble,
+    load_checkpoint,
+    read_meta,
+    refusal,
+    resolve_model_path,
+)
 
 N_D = len(domain.DISTANCES)
 CHUNK_ROWS = 512       # rows per forward pass in batched prediction
@@ -178,6 +185,11 @@ class SurrogateModel:
         self.vehicle: str = meta.get("vehicle", domain.DEFAULT_VEHICLE)
         self.bounds = domain.bounds_from_json(meta["bounds"])
         self.spread_threshold = float(meta.get("spread_threshold", np.inf))
+        # a model of one hump shape (TrainConfig.shape): the others are outside its domain
+        self.shape: str | None = (meta.get("split") or {}).get("shape")
+        if self.shape is not None and self.shape not in domain.SHAPES:
+            raise InputError(f"meta.json: split shape = {self.shape!r}; allowed values: "
+                             f"{', '.join(domain.SHAPES)}")
         interval = meta.get("interval") or {}
         self.interval_level: float | None = interval.get("level")
         self.interval_factor: np.ndarray | None = (
@@ -267,6 +279,8 @@ class SurrogateModel:
         value = np.exp(mean, dtype=np.float64)
         in_box = domain.in_box(cont, self.bounds)
         ok = in_box & (spread.max(axis=1) <= self.spread_threshold)
+        if self.shape is not None:
+            ok &= shape_idx == domain.SHAPES.index(self.shape)
         if vehicle_ok is not None:
             ok &= vehicle_ok
         half = None if self.interval_factor is None else scale * self.interval_factor
@@ -329,6 +343,9 @@ class SurrogateModel:
         """Why ``scenario`` is outside the domain of validity ([] if it is inside)."""
         shape_idx, cont = domain.scenario_inputs([scenario])
         why = domain.describe_outside(cont[0], self.bounds)
+        if self.shape is not None and scenario.hump.shape != self.shape:
+            why.append(f"shape = {scenario.hump.shape!r}; this model is of {self.shape!r} "
+                       "humps only")
         if scenario.vehicle != self.vehicle:
             why.append(f"vehicle = {scenario.vehicle!r}; trained for {self.vehicle!r}")
         if scenario.contact != "radial":
@@ -343,8 +360,15 @@ class SurrogateModel:
 def load_model(soil_or_path: str | Path) -> SurrogateModel:
     """The surrogate of a soil id (``data/models/<soil id>/``, data dir overridable with
     ``$HUMPVIB_DATA_DIR``) or of a checkpoint directory. Raises :class:`InputError` (a
-    ValueError) for anything that is not such a checkpoint, without executing it."""
+    ValueError) for anything that is not such a checkpoint, without executing it. An
+    ensemble per hump shape (``surrogate experts``) gives a
+    :class:`surrogate.experts.ExpertsModel`."""
     path = resolve_model_path(soil_or_path)
+    meta = read_meta(path, experts=True)
+    if EXPERTS_KEY in meta:
+        from surrogate.experts import load_experts
+
+        return load_experts(path, meta)
     ensemble, meta = load_checkpoint(path)
     correction = load_correction(path, meta)
     try:   # SurrogateModel checks the interval's scale name

@@ -73,17 +73,29 @@ def split_of(scenario_index: np.ndarray, seed: int, val_fraction: float,
     return np.where(u < test_fraction, 2, np.where(u < test_fraction + val_fraction, 1, 0))
 
 
+OUTSIDE = -1   # split label of a row of another hump shape than a one-shape model's
+
+
 def split_labels(df, split: dict) -> np.ndarray:
     """Split label per row of a training table (0 train, 1 validation, 2 test) for the
-    ``split`` a checkpoint stores in its metadata (``meta["split"]``)."""
-    return split_of(df["scenario_index"].to_numpy(), split["seed"], split["val_fraction"],
-                    split["test_fraction"])
+    ``split`` a checkpoint stores in its metadata (``meta["split"]``). A model of one hump
+    shape (``split["shape"]``, ``TrainConfig.shape``) labels the rows of the other shapes
+    :data:`OUTSIDE`; its own rows keep the labels they have in the full split."""
+    lab = split_of(df["scenario_index"].to_numpy(), split["seed"], split["val_fraction"],
+                   split["test_fraction"])
+    if split.get("shape") is not None:
+        lab[df["shape"].astype(str).to_numpy() != split["shape"]] = OUTSIDE
+    return lab
 
 
 def split_params(config: TrainConfig) -> dict:
-    """The split of ``config`` as a checkpoint stores it (``meta["split"]``, less counts)."""
-    return {"seed": config.seed, "val_fraction": config.val_fraction,
-            "test_fraction": config.test_fraction}
+    """The split of ``config`` as a checkpoint stores it (``meta["split"]``, less counts;
+    ``shape`` only for a model of one hump shape)."""
+    out = {"seed": config.seed, "val_fraction": config.val_fraction,
+           "test_fraction": config.test_fraction}
+    if config.shape is not None:
+        out["shape"] = config.shape
+    return out
 
 
 def split_frame(df, config: TrainConfig) -> dict[str, np.ndarray]:
@@ -573,6 +585,10 @@ def calibrate_dir(model_dir: str | Path, data: str | Path, level: float = 0.95, 
 
     check_range("level", level, 0.0, 1.0, "(-)", lo_open=True, hi_open=True)
     model = load_model(model_dir)
+    if getattr(model, "experts", None):
+        raise InputError(f"model = {str(model_dir)!r} is an ensemble per hump shape: calibrate "
+                         "each shape's checkpoint (surrogate calibrate), then run surrogate "
+                         "experts again")
     df = load_dataset(data)
     meta = copy.deepcopy(model.meta)
     if meta["dataset"]["hash"] != dataset_hash(df):

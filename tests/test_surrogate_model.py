@@ -23,8 +23,10 @@ from surrogate.dataset import arrays, generate, load_dataset
 from surrogate.evaluate import _scaled, fit_baselines
 from surrogate.metrics import relative_error
 from surrogate.model import (
+    EXPERTS_FORMAT_VERSION,
     FORMAT_VERSION,
     META_FILE,
+    READ_FORMAT_VERSIONS,
     SAFETENSORS_FILE,
     TORCH_FILE,
     ModelConfig,
@@ -712,10 +714,14 @@ def test_refuses_truncated_and_foreign_files(checkpoint, tmp_path):
     _fix_hash(checkpoint)
     load_model(checkpoint)  # intact again
     m = json.loads((checkpoint / META_FILE).read_text())
-    for other in (1, FORMAT_VERSION + 1):  # older (7 features) and newer
+    for other in (1, max(READ_FORMAT_VERSIONS) + 1):  # older (7 features) and newer
         (checkpoint / META_FILE).write_text(json.dumps(m | {"format_version": other}))
         with pytest.raises(InputError, match=f"format_version = {other}"):
             load_model(checkpoint)
+    assert FORMAT_VERSION < EXPERTS_FORMAT_VERSION   # the version of an ensemble per shape
+    (checkpoint / META_FILE).write_text(json.dumps(m | {"format_version": EXPERTS_FORMAT_VERSION}))
+    with pytest.raises(InputError, match="go together"):
+        load_model(checkpoint)
     (checkpoint / META_FILE).write_text("{broken json")
     with pytest.raises(InputError, match="does not parse as JSON"):
         load_model(checkpoint)
