@@ -19,7 +19,8 @@ or deeper one would cost before training it, ``--features`` one of another input
 feature set (with the default widths unless ``--hidden`` is given), ``--heads component``
 (and ``--trunk-layers``) one with a head each for x, y and z on a shared trunk. For a
 checkpoint with a residual correction (``surrogate correct``) it also alternates batched
-calls with and without it, and times one scenario's lookup. ``--against`` alternates, call
+calls with and without it, and times one scenario's lookup (of an ensemble per shape,
+``surrogate experts``: every shape's correction on or off together). ``--against`` alternates, call
 by call, one scenario and the batch with another checkpoint (each as served, its correction
 included) and prints the ratios: what replacing one registered model by another costs,
 measured in one run on a noisy host.
@@ -62,37 +63,38 @@ def get_model(spec: str | None):
         return untrained(TrainConfig()), "untrained ensemble, default architecture"
 
 
+def alternate(calls: dict, repeat: int) -> dict[str, float]:
+    """Median times (s) of each named call, the calls alternated one by one (after one
+    untimed call each): their ratios hold on a noisy host, the times alone do not."""
+    for call in calls.values():
+        call()
+    times: dict[str, list[float]] = {name: [] for name in calls}
+    for _ in range(repeat):
+        for name, call in calls.items():
+            t0 = time.perf_counter()
+            call()
+            times[name].append(time.perf_counter() - t0)
+    return {name: statistics.median(ts) for name, ts in times.items()}
+
+
 def alternated(model, scenarios, repeat: int) -> tuple[float, float]:
     """Median times (s) of ``model.predict(scenarios)`` with the default NUMPY_ROWS and with
     NUMPY_ROWS = 0 (every pass in torch), alternated call by call."""
     import surrogate.predict as predict_module
 
     default = predict_module.NUMPY_ROWS
-    times: dict[int, list[float]] = {default: [], 0: []}
-    try:
-        for _ in range(repeat + 1):
-            for rows in times:
-                predict_module.NUMPY_ROWS = rows
-                t0 = time.perf_counter()
+
+    def with_rows(rows: int):
+        def call() -> None:
+            predict_module.NUMPY_ROWS = rows
+            try:
                 model.predict(scenarios)
-                times[rows].append(time.perf_counter() - t0)
-    finally:
-        predict_module.NUMPY_ROWS = default
-    return statistics.median(times[default][1:]), statistics.median(times[0][1:])
+            finally:
+                predict_module.NUMPY_ROWS = default
+        return call
 
-
-def against(models: dict, scenarios, repeat: int) -> dict[str, float]:
-    """Median times (s) of ``model.predict(scenarios)`` for each named model, the models
-    alternated call by call (after one untimed call each)."""
-    for m in models.values():
-        m.predict(scenarios)
-    times: dict[str, list[float]] = {name: [] for name in models}
-    for _ in range(repeat):
-        for name, m in models.items():
-            t0 = time.perf_counter()
-            m.predict(scenarios)
-            times[name].append(time.perf_counter() - t0)
-    return {name: statistics.median(ts) for name, ts in times.items()}
+    t = alternate({"numpy": with_rows(default), "torch": with_rows(0)}, repeat)
+    return t["numpy"], t["torch"]
 
 
 def main() -> None:
@@ -155,27 +157,36 @@ def main() -> None:
           f"({1e3 * tb:.0f} ms; target >= 20,000/s)")
     print(f"batch of {args.batch}, predict_arrays:  {args.batch / ta:10.0f} scenarios/s "
           f"({1e3 * ta:.0f} ms)")
-    if model.correction is not None:
+    # an ensemble per shape (surrogate experts) serves each shape with a model of its own
+    subs = list(getattr(model, "experts", {}).values()) or [model]
+    if any(m.correction is not None for m in subs):
         # what the residual correction (surrogate/correct.py) costs: the same calls with and
         # without it, alternated
         # (its lookup in a thread beside the network's passes, the default, or after them)
-        corr = model.correction
-        variants = {"with (lookup beside the passes)": (corr, True),
-                    "with (lookup after them)": (corr, False), "without": (None, True)}
+        corrs = [m.correction for m in subs]
+        variants = {"with (lookup beside the passes)": (True, True),
+                    "with (lookup after them)": (True, False), "without": (False, True)}
         times = {name: [] for name in variants}
-        for _ in range(reps):
-            for name, (c, background) in variants.items():
-                model.correction, model.background_correction = c, background
-                times[name].append(median_time(lambda: model.predict(many), 1))
-        model.correction, model.background_correction = corr, True
+        try:
+            for _ in range(reps):
+                for name, (use, background) in variants.items():
+                    for m, c in zip(subs, corrs, strict=True):
+                        m.correction = c if use else None
+                        m.background_correction = background
+                    times[name].append(median_time(lambda: model.predict(many), 1))
+        finally:
+            for m, c in zip(subs, corrs, strict=True):
+                m.correction, m.background_correction = c, True
         base = statistics.median(times["without"])
+        corr = next(c for c in corrs if c is not None)
         print(f"  residual correction (k = {corr.config.k}), predict(list) alternated:")
         for name, ts in times.items():
             t = statistics.median(ts)
             print(f"    {name:32s} {args.batch / t:8.0f} scenarios/s (time x {t / base:.2f})")
         s1, c1 = domain.scenario_inputs(one)
-        t_one = median_time(lambda: corr(s1, c1), args.repeat)
-        print(f"  one scenario's lookup: {1e3 * t_one:.3f} ms")
+        if subs[0].correction is not None:   # the flat-top scenario's (first shape's) lookup
+            t_one = median_time(lambda: subs[0].correction(s1, c1), args.repeat)
+            print(f"  one scenario's lookup: {1e3 * t_one:.3f} ms")
     if args.against is not None:
         from surrogate.predict import load_model
 
@@ -187,7 +198,8 @@ def main() -> None:
         pair = {"model": model, "against": other}
         for label, scen, n in (("single scenario", one, args.repeat),
                                (f"batch of {args.batch}", many, reps)):
-            t = against(pair, scen, n)
+            t = alternate({name: (lambda m=m, scen=scen: m.predict(scen))
+                           for name, m in pair.items()}, n)
             rate = (f"{1e3 * t['model']:.3f} ms against {1e3 * t['against']:.3f} ms"
                     if len(scen) == 1 else
                     f"{len(scen) / t['model']:.0f} against {len(scen) / t['against']:.0f} "

@@ -37,6 +37,9 @@ def main() -> None:
     args = p.parse_args()
     t0 = time.perf_counter()
     model = load_model(args.model)
+    if getattr(model, "experts", None):
+        p.error(f"--model {args.model}: an ensemble per shape; give one of its shapes' "
+                "directories (--model DIR/<shape>)")
     if model.correction is None:
         p.error(f"--model {args.model}: no residual correction (run surrogate correct)")
     df = load_dataset(args.data)

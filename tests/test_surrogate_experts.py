@@ -127,6 +127,15 @@ def test_the_composite_predicts_each_shape_with_its_own_checkpoint(toy, tmp_path
     assert model.domain_report(scen[0]) == load_model(dirs["flat-top"]).domain_report(scen[0])
     far = Scenario(Hump("half-sine", 0.5, 3.0), 30 / 3.6)
     assert any("height" in why for why in model.domain_report(far))
+    # the planner's estimate (what the app serves) reads it as any checkpoint
+    from planner.core import surrogate_estimate
+
+    est = surrogate_estimate(model, scen[2])
+    assert est.source == "surrogate" and "calibrated 95 % interval" in est.band_note
+    assert "held the full solver's value" in est.band_note
+    np.testing.assert_allclose(est.doc["ppv_mm_s"]["max"], 1e3 * batch[2].ppv_m_s["max"],
+                               rtol=1e-5)
+    assert surrogate_estimate(model, far).reasons
 
 
 def test_what_is_not_an_ensemble_per_shape_is_refused(toy, tmp_path):
