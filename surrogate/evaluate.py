@@ -222,6 +222,7 @@ def limit_distance_table(y_true: np.ndarray, preds: dict[str, np.ndarray],
                 "band_coverage": None, "band_width_median_m": None}
             hw = (half_widths or {}).get(model_name)
             if hw is not None and n:
+                hw = np.minimum(hw, 50.0)   # e^50: a band wider than any limit's range
                 lo = limit_distances(p * np.exp(-hw), indicator, limit)[inside]
                 hi = limit_distances(p * np.exp(hw), indicator, limit)[inside]
                 row["band_coverage"] = float(np.mean((lo <= t) & (t <= hi)))

@@ -201,14 +201,19 @@ def test_cli_train_shape_and_experts(toy, tmp_path, capsys):
     assert tuple(choices) == domain.SHAPES
     out = tmp_path / "cli-watts"
     assert main(["train", "--data", str(data), "--out", str(out), "--hidden", "8",
-                 "--members", "1", "--epochs", "3", "--patience", "3", "--quiet",
+                 "--members", "2", "--epochs", "3", "--patience", "3", "--quiet",
                  "--shape", "watts"]) == 0
     assert load_model(out).shape == "watts"
     assert main(["experts", str(dirs["flat-top"]), str(dirs["half-sine"]), str(out),
                  "--data", str(data), "--out", str(tmp_path / "cli")]) == 0
     printed = capsys.readouterr().out
-    assert "an ensemble per shape (flat-top 2 members, half-sine 2 members, watts 1 members)" \
+    assert "an ensemble per shape (flat-top 2 members, half-sine 2 members, watts 2 members)" \
         in printed and "test split" in printed
+    # surrogate evaluate reads it as any checkpoint (all shapes' test rows)
+    assert main(["evaluate", "--model", str(tmp_path / "cli"), "--data", str(data), "--out",
+                 str(tmp_path / "ev"), "--no-gp"]) == 0
+    errors = json.loads((tmp_path / "ev" / "errors.json").read_text())
+    assert "mlp" in json.dumps(errors) and (tmp_path / "ev" / "parity.png").is_file()
     assert main(["experts", str(dirs["flat-top"]), "--data", str(data), "--out",
                  str(tmp_path / "x")]) == 2
     assert "give one checkpoint for each of" in capsys.readouterr().err
