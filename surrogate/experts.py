@@ -67,7 +67,7 @@ def check_experts(models: dict[str, SurrogateModel], where: str) -> None:
     """Raise :class:`InputError` unless ``models`` maps every hump shape to a checkpoint of
     that shape only, all of the same soil, vehicle, domain, training set, split and interval
     (``where`` names them in the message). Their intervals must be of the same level; their
-scales may differ (a corrected shape's is the spread and its neighbours')."""
+    scales may differ (a corrected shape's is the spread and its neighbours')."""
     if sorted(models) != sorted(domain.SHAPES):
         raise InputError(f"{where}: the shapes are {', '.join(models) or 'none'}; give one "
                          f"checkpoint for each of {', '.join(domain.SHAPES)}")
@@ -219,15 +219,15 @@ def experts_meta(models: dict[str, SurrogateModel], df) -> dict:
     meta["split"] |= {f"n_{name}": int(np.sum(lab == k))
                       for k, name in enumerate(("train", "val", "test"))}
     meta[KEY] = {"by": BY, "models": {s: s for s in domain.SHAPES}}
-    meta["sources"] = {
-        s: {"path": str(m.path), "weights_sha256": m.meta["weights"]["sha256"],
-            "n_members": m.ensemble.config.n_members,
-            "correction": m.correction is not None,
+    meta["sources"] = {}
+    for s, m in models.items():
+        test = (m.meta.get("metrics") or {}).get("test")   # its own shape's test rows
+        meta["sources"][s] = {
+            "path": str(m.path), "weights_sha256": m.meta["weights"]["sha256"],
+            "n_members": m.ensemble.config.n_members, "correction": m.correction is not None,
             "train_config": m.meta.get("train_config"), "history": m.meta.get("history"),
-            "test": (m.meta.get("metrics") or {}).get("test", {}) and {
-                k: m.meta["metrics"]["test"][k]
-                for k in ("n_scenarios", "overall_median", "worst_median", "worst_p95")}}
-        for s, m in models.items()}
+            "test": None if not test else {k: test[k] for k in (
+                "n_scenarios", "overall_median", "worst_median", "worst_p95")}}
     first_model = models[domain.SHAPES[0]]
     if first_model.interval_level is not None:
         meta["interval"] = {"level": first_model.interval_level,
