@@ -29,7 +29,7 @@ import numpy as np
 from _common import scores_line, split_scores  # benchmarks/ sibling module
 
 from surrogate import domain
-from surrogate.correct import Correction, CorrectionConfig, apply, residual_table
+from surrogate.correct import Correction, CorrectionConfig, add, residual_table
 from surrogate.dataset import arrays, load_dataset
 from surrogate.metrics import error_summary
 from surrogate.model import load_checkpoint, resolve_model_path
@@ -73,7 +73,7 @@ def main() -> None:
         table = residual_table(log["train"], np.log(y[tr]), s[tr], c[tr], bounds, config)
         r = rows[split]
         pred = log[split].astype(np.float32)
-        apply(Correction(table, bounds), pred, s[r], c[r])
+        add(pred, Correction(table, bounds)(s[r], c[r]))
         return _scores(y[r], pred), table.config
 
     out: dict = {"model": str(args.model), "n_train": int(len(tr)), "validation": {}}
