@@ -65,7 +65,7 @@ def test_a_shape_checkpoint_is_trained_and_tested_on_its_shape_only(toy):
     # a corrected shape checkpoint's table holds its own shape's training rows only
     _, meta = load_checkpoint(dirs["watts"])
     assert meta["correction"]["n_rows"] == np.sum((shapes == "watts") & (whole == 0))
-    # and the whole set's split is what it always was (no "shape" key, no outside rows)
+    # a configuration of all shapes records no shape (older records compare equal)
     assert "shape" not in TrainConfig().to_json()
     with pytest.raises(InputError, match="shape = 'round'.*flat-top"):
         TrainConfig(shape="round")
