@@ -563,13 +563,21 @@ def interval_from_prediction(pred, y, level: float, scale: str = "spread") -> di
     ``scale``: ``surrogate.predict.INTERVAL_SCALES``) of the scenarios whose full-solver
     values are ``y`` (n, 184, m/s)."""
     err = np.abs(np.log(pred.value_m_s / y))
-    factor = conformal_factor(err, pred.spread if pred.scale is None else pred.scale, level)
+    what = pred.spread if pred.scale is None else pred.scale
+    factor = conformal_factor(err, what, level)
     doc = {"level": float(level), "calibrated_on": "validation", "n_scenarios": int(len(y)),
            "scale": scale, "factor": [float(f) for f in factor]}
     if not np.all(np.isfinite(factor)):
         doc["factor"] = None   # no interval rather than an infinite one
         doc["note"] = (f"{len(y)} validation scenarios are too few for a {100 * level:g} % "
                        f"interval (at least {math.ceil(level / (1 - level))} are needed)")
+    elif len(y) and not np.all(np.any(np.asarray(what) > 0, axis=0)):
+        # a scale that is zero on every validation scenario (one member, no correction):
+        # any factor times it is a zero-width interval, so none rather than a false one
+        doc["factor"] = None
+        doc["note"] = (f"the interval's scale ({scale}) is zero for some outputs on every "
+                       "validation scenario (a single member without a correction has no "
+                       "spread)")
     return doc
 
 

@@ -645,6 +645,21 @@ def test_a_modal_model_round_trips_and_a_version_2_checkpoint_still_loads(toy_se
                           physics.predict_arrays(s, c).value_m_s)
 
 
+def test_a_single_member_without_correction_gets_no_interval(toy_set):
+    """One member has no spread: a factor times zero would be a zero-width "95 %" interval."""
+    df = load_dataset(toy_set)
+    one = TrainConfig(**(TINY.to_json() | {"n_members": 1, "hidden": TINY.hidden}))
+    model, meta = train(df, one)
+    assert meta["interval"]["factor"] is None and "no spread" in meta["interval"]["note"]
+    s, c, _ = arrays(df)
+    pred = model.predict_arrays(s[:5], c[:5])
+    assert pred.half_width_ln is None and np.all(pred.spread == 0)
+    assert meta["metrics"]["test"]["interval"] is None
+    # two members do have one
+    _, meta2 = train(df, TINY)
+    assert meta2["interval"]["factor"] is not None
+
+
 def test_train_dir_and_load_by_soil_id(toy_set, tmp_path, monkeypatch):
     small = load_dataset(toy_set)  # noqa: F841 - the set exists
     out = train_dir(toy_set, tmp_path / "models" / "ducarne2017", TINY)
