@@ -333,12 +333,11 @@ def correct_dir(model_dir: str | Path, data: str | Path, out: str | Path | None 
     (run ``surrogate evaluate`` again). Returns the new meta."""
     import copy
     import shutil
-    import tempfile
     from datetime import UTC, datetime
 
     from surrogate.dataset import arrays, dataset_hash, load_dataset, write_json
     from surrogate.metrics import error_summary
-    from surrogate.model import META_FILE, load_checkpoint, replace_dir, versions
+    from surrogate.model import META_FILE, load_checkpoint, staged_dir, versions
     from surrogate.predict import SurrogateModel
     from surrogate.train import TrainConfig, held_out_meta, split_labels
 
@@ -382,9 +381,7 @@ def correct_dir(model_dir: str | Path, data: str | Path, out: str | Path | None 
                          spread_factor=tc["spread_factor"],
                          spread_quantile=tc["spread_quantile"], level=level,
                          correction=correction)
-    dst.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(dir=dst.parent, prefix=f".{dst.name}.tmp-"))
-    try:
+    with staged_dir(dst) as tmp:
         for p in src.iterdir():   # the weights (and whatever else) as they are
             if p.name not in (META_FILE, RESIDUALS_FILE, "evaluation") and p.is_file():
                 shutil.copy2(p, tmp / p.name)
@@ -398,10 +395,6 @@ def correct_dir(model_dir: str | Path, data: str | Path, out: str | Path | None 
                 "made_by": "surrogate correct", "versions": versions(),
                 "created_utc": datetime.now(UTC).isoformat(timespec="seconds")}
         write_json(tmp / META_FILE, meta)
-        replace_dir(tmp, dst)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     test = meta["metrics"]["test"]
     if echo is not None:
         what = ("without a correction" if remove else

@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import copy
 import shutil
-import tempfile
 from collections.abc import Sequence
 from datetime import UTC, datetime
 from pathlib import Path
@@ -46,10 +45,10 @@ from surrogate.model import (
     FORMAT,
     META_FILE,
     refusal,
-    replace_dir,
+    staged_dir,
     versions,
 )
-from surrogate.predict import Prediction, SurrogateModel
+from surrogate.predict import Prediction, SurrogateModel, input_arrays
 
 KEY = EXPERTS_KEY
 BY = "shape"
@@ -115,17 +114,11 @@ class ExpertsModel(SurrogateModel):
         scales = {m.interval_scale for m in self.experts.values()}
         self.interval_scale = scales.pop() if len(scales) == 1 else None   # None: per shape
         self.ensemble, self.correction = first.ensemble, first.correction
-        self.threads = first.threads
 
     def __repr__(self) -> str:
         return (f"ExpertsModel(soil={self.soil!r}, members per shape="
                 f"{[m.ensemble.config.n_members for m in self.experts.values()]}, "
                 f"path={str(self.path) if self.path else None!r})")
-
-    @property
-    def spread_threshold(self) -> float:   # noqa: D102 - each shape has its own
-        raise AttributeError("an ensemble per shape has a spread threshold per shape: "
-                             "experts[shape].spread_threshold")
 
     def network_alone(self) -> ExpertsModel:
         return ExpertsModel({s: m.network_alone() for s, m in self.experts.items()},
@@ -137,15 +130,8 @@ class ExpertsModel(SurrogateModel):
 
     def predict_arrays(self, shape_idx, cont, *, vehicle_ok=None) -> Prediction:
         """The prediction of each row's shape's model, as one :class:`Prediction`."""
-        shape_idx = np.atleast_1d(np.asarray(shape_idx, dtype=np.int64))
-        cont = np.atleast_2d(np.asarray(cont, dtype=float))
+        shape_idx, cont = input_arrays(shape_idx, cont)
         n = len(cont)
-        if shape_idx.shape != (n,) or cont.shape[1] != len(domain.CONTINUOUS):
-            raise InputError(f"shape_idx {shape_idx.shape} and cont {cont.shape} must be "
-                             f"(n,) and (n, {len(domain.CONTINUOUS)})")
-        if n and not (0 <= shape_idx.min() and shape_idx.max() < len(domain.SHAPES)):
-            raise InputError(f"shape_idx = {shape_idx.min()}..{shape_idx.max()}: allowed "
-                             f"values 0..{len(domain.SHAPES) - 1} ({', '.join(domain.SHAPES)})")
         parts = [(np.flatnonzero(shape_idx == s), m)
                  for s, m in enumerate(self.experts.values())]
         parts = [(rows, m) for rows, m in parts if len(rows)]
@@ -193,10 +179,9 @@ def load_experts(path: Path, meta: dict) -> ExpertsModel:
     models = {}
     for shape, name in doc["models"].items():
         sub = _safe_subdir(path, name)
-        model = load_model(sub)   # refuses what is not a checkpoint, without executing it
-        if isinstance(model, ExpertsModel):
-            raise refusal(path, f"{name!r} is itself an ensemble per shape")
-        models[shape] = model
+        # refuses what is not a checkpoint, without executing it (and ExpertsModel what
+        # is not one checkpoint of each shape)
+        models[shape] = load_model(sub)
     try:
         return ExpertsModel(models, meta, path)
     except InputError as exc:
@@ -279,9 +264,7 @@ def experts_dir(model_dirs: Sequence[str | Path], data: str | Path, out: str | P
                          "(dataset hash differs); give the set they were trained on")
     meta = experts_meta(by_shape, df)
     dst = Path(out)
-    dst.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(dir=dst.parent, prefix=f".{dst.name}.tmp-"))
-    try:
+    with staged_dir(dst) as tmp:
         for shape, m in by_shape.items():
             (tmp / shape).mkdir()
             for p in Path(m.path).iterdir():   # the checkpoint's files, not its evaluation
@@ -289,10 +272,6 @@ def experts_dir(model_dirs: Sequence[str | Path], data: str | Path, out: str | P
                     shutil.copy2(p, tmp / shape / p.name)
         write_json(tmp / META_FILE, meta | {"format": FORMAT,
                                             "format_version": EXPERTS_FORMAT_VERSION})
-        replace_dir(tmp, dst)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     test = meta["metrics"]["test"]
     if echo is not None:
         echo(f"{dst}: an ensemble per shape ("

@@ -32,6 +32,7 @@ weights file before reading a byte of it as tensors; nothing a user hands in is 
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
 import json
@@ -371,9 +372,7 @@ def save_checkpoint(model: Ensemble, out_dir: str | Path, meta: dict, *,
     if weights_format not in ("safetensors", "torch"):
         raise InputError(f"weights_format = {weights_format!r} is not known; allowed values: "
                          "auto, safetensors, torch")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.tmp-"))
-    try:
+    with staged_dir(out) as tmp:
         state = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
         if weights_format == "safetensors":
             from safetensors.torch import save_file
@@ -393,11 +392,23 @@ def save_checkpoint(model: Ensemble, out_dir: str | Path, meta: dict, *,
         })
         full.setdefault("versions", versions())
         (tmp / META_FILE).write_text(json.dumps(full, indent=2, sort_keys=True) + "\n")
-        replace_dir(tmp, out)
+    return out
+
+
+@contextlib.contextmanager
+def staged_dir(dst: str | Path):
+    """Write a directory atomically: yields an empty temporary sibling of ``dst`` to fill,
+    which replaces ``dst`` (:func:`replace_dir`) when the block ends without an exception
+    and is removed when it raises, so ``dst`` is either the old or the complete new one."""
+    dst = Path(dst)
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(dir=dst.parent, prefix=f".{dst.name}.tmp-"))
+    try:
+        yield tmp
+        replace_dir(tmp, dst)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    return out
 
 
 def replace_dir(src: Path, dst: Path) -> None:

@@ -142,6 +142,22 @@ def _torch_mean_spread(logs: torch.Tensor, mean: torch.Tensor, spread: torch.Ten
     spread.sqrt_()
 
 
+def input_arrays(shape_idx, cont) -> tuple[np.ndarray, np.ndarray]:
+    """The inputs of ``predict_arrays`` as arrays (shape index (n,) int64, continuous SI
+    (n, 4) float), or :class:`InputError` for arrays of other sizes or an unknown shape
+    index."""
+    shape_idx = np.atleast_1d(np.asarray(shape_idx, dtype=np.int64))
+    cont = np.atleast_2d(np.asarray(cont, dtype=float))
+    n = len(cont)
+    if shape_idx.shape != (n,) or cont.shape[1] != len(domain.CONTINUOUS):
+        raise InputError(f"shape_idx {shape_idx.shape} and cont {cont.shape} must be "
+                         f"(n,) and (n, {len(domain.CONTINUOUS)})")
+    if n and not (0 <= shape_idx.min() and shape_idx.max() < len(domain.SHAPES)):
+        raise InputError(f"shape_idx = {shape_idx.min()}..{shape_idx.max()}: allowed "
+                         f"values 0..{len(domain.SHAPES) - 1} ({', '.join(domain.SHAPES)})")
+    return shape_idx, cont
+
+
 _EXECUTOR: ThreadPoolExecutor | None = None
 
 
@@ -230,15 +246,8 @@ class SurrogateModel:
 
     def predict_arrays(self, shape_idx, cont, *, vehicle_ok=None) -> Prediction:
         """Prediction for (shape index (n,), continuous SI inputs (n, 4)) as arrays."""
-        shape_idx = np.atleast_1d(np.asarray(shape_idx, dtype=np.int64))
-        cont = np.atleast_2d(np.asarray(cont, dtype=float))
+        shape_idx, cont = input_arrays(shape_idx, cont)
         n = len(cont)
-        if shape_idx.shape != (n,) or cont.shape[1] != len(domain.CONTINUOUS):
-            raise InputError(f"shape_idx {shape_idx.shape} and cont {cont.shape} must be "
-                             f"(n,) and (n, {len(domain.CONTINUOUS)})")
-        if n and not (0 <= shape_idx.min() and shape_idx.max() < len(domain.SHAPES)):
-            raise InputError(f"shape_idx = {shape_idx.min()}..{shape_idx.max()}: allowed "
-                             f"values 0..{len(domain.SHAPES) - 1} ({', '.join(domain.SHAPES)})")
         mean = np.empty((n, domain.N_OUTPUTS), dtype=np.float32)
         spread = np.empty((n, domain.N_OUTPUTS), dtype=np.float32)
         # the residual correction's lookup (numpy and scipy, which release the GIL) runs

@@ -32,7 +32,6 @@ from __future__ import annotations
 import hashlib
 import json
 import shutil
-import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from datetime import UTC, datetime
@@ -41,7 +40,7 @@ from pathlib import Path
 from highfi.errors import InputError
 from surrogate.config import TrainConfig
 from surrogate.dataset import write_json
-from surrogate.model import replace_dir
+from surrogate.model import replace_dir, staged_dir
 from surrogate.paths import data_dir, green_dir, models_dir
 
 STAGES = ("soil", "green", "dataset", "train", "evaluate", "register")
@@ -202,18 +201,12 @@ def stage_register(ctx: RetrainContext) -> dict:
 
     load_checkpoint(ctx.model_dir)  # register only a checkpoint that loads
     target = models_dir() / ctx.soil_id
-    target.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(dir=target.parent, prefix=f".{ctx.soil_id}.tmp-"))
-    try:
+    with staged_dir(target) as tmp:
         for f in ctx.model_dir.iterdir():
             shutil.copy2(f, tmp / f.name)
         if ctx.evaluation_dir.is_dir():
             shutil.copytree(ctx.evaluation_dir, tmp / "evaluation")
         shutil.copyfile(ctx.work / "soil.toml", tmp / "soil.toml")
-        replace_dir(tmp, target)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return {"registered": str(target)}
 
 
