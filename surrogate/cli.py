@@ -76,10 +76,19 @@ def _add_training(p) -> None:
                    help=f"early-stopping patience in epochs ({d.patience})")
     p.add_argument("--loss", choices=LOSSES, default=d.loss,
                    help=f"training loss on the ln indicators ({d.loss}: mean absolute error, "
-                   "aims at the median; mse: mean squared standardised error)")
+                   "aims at the median; mse: mean squared standardised error; l1-tail: "
+                   "l1 plus --tail-weight x the mean of each output's largest "
+                   "--tail-fraction of a minibatch's errors, aims at the p95 too)")
+    p.add_argument("--tail-fraction", type=float, default=d.tail_fraction,
+                   help=f"l1-tail only: the share of a minibatch's rows in each output's "
+                   f"tail term ({d.tail_fraction:g})")
+    p.add_argument("--tail-weight", type=float, default=d.tail_weight,
+                   help=f"l1-tail only: the weight of the tail term ({d.tail_weight:g})")
     p.add_argument("--features", choices=FEATURE_SETS, default=d.features,
                    help=f"input features ({d.features}; modal: with the modal phase features "
-                   "of the truck, which paid on 131,072 scenarios and over-fitted on 4,000)")
+                   "of the truck, which paid on 131,072 scenarios and over-fitted on 4,000; "
+                   "modal-kinks: those of the lags between the kinks a row's shape has, the "
+                   "others 0)")
     p.add_argument("--outputs", choices=NETWORK_OUTPUTS, default=d.outputs,
                    help=f"what the network predicts ({d.outputs}: all 184 outputs; "
                    "components: the 138 x, y, z ones, and no 'max' of its own; the "
@@ -114,9 +123,17 @@ def _train_config(args):
     check_range("--batch-size", args.batch_size, 1, 1e6, "rows")
     check_range("--lr", args.lr, 0, 1, "(-)", lo_open=True)
     check_range("--threads", args.threads, 1, 256, "threads")
+    d = TrainConfig()
+    for flag, value, default in (("--tail-fraction", args.tail_fraction, d.tail_fraction),
+                                 ("--tail-weight", args.tail_weight, d.tail_weight)):
+        if args.loss != "l1-tail" and value != default:
+            raise InputError(f"{flag} = {value:g} is given with --loss {args.loss}; it is "
+                             "used by --loss l1-tail only")
     return TrainConfig(hidden=args.hidden, n_members=args.members, max_epochs=args.epochs,
                        patience=args.patience, batch_size=args.batch_size, lr=args.lr,
-                       loss=args.loss, features=args.features, outputs=args.outputs,
+                       loss=args.loss, tail_fraction=args.tail_fraction,
+                       tail_weight=args.tail_weight, features=args.features,
+                       outputs=args.outputs,
                        heads=args.heads, trunk_layers=args.trunk_layers,
                        seed=args.train_seed, init_seed=args.init_seed, threads=args.threads,
                        shape=getattr(args, "shape", None),

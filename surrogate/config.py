@@ -7,9 +7,9 @@ from dataclasses import asdict, dataclass
 
 from highfi.errors import InputError, check_range
 
-LOSSES = ("l1", "mse")
+LOSSES = ("l1", "mse", "l1-tail")
 # the input feature sets (surrogate.domain.FEATURE_SETS has their widths)
-FEATURE_SETS = ("physics", "modal")
+FEATURE_SETS = ("physics", "modal", "modal-kinks")
 # what the network predicts (surrogate.domain.NETWORK_OUTPUTS has their columns): "all"
 # 184 outputs, or "components": the 138 x, y and z ones ("max" is their largest)
 NETWORK_OUTPUTS = ("all", "components")
@@ -51,7 +51,12 @@ class TrainConfig:
     activation: str = "silu"
     loss: str = "l1"                  # "l1": mean |ln(pred / true)| (its minimiser is the
     #                                   median, the statistic of the accuracy target);
-    #                                   "mse": mean squared standardised ln
+    #                                   "mse": mean squared standardised ln;
+    #                                   "l1-tail": l1 plus tail_weight x the mean of
+    #                                   each output's largest tail_fraction of |ln|
+    #                                   errors in a minibatch (aims at the p95 too)
+    tail_fraction: float = 0.1        # "l1-tail" only: the share of a minibatch's rows
+    tail_weight: float = 1.0          # in each output's tail term, and its weight
     lr: float = 3e-3                  # Adam, cosine-decayed to lr * lr_final_factor
     lr_final_factor: float = 1e-2
     weight_decay: float = 0.0
@@ -75,7 +80,8 @@ class TrainConfig:
     features: str = "physics"         # input features (surrogate.domain.features):
     #                                   "physics", or "modal": the same and the modal
     #                                   phase features (they paid on 91,677 training rows;
-    #                                   on 2,795 they only over-fitted; docs/surrogate.md)
+    #                                   on 2,795 they only over-fitted; docs/surrogate.md);
+    #                                   "modal-kinks": those of each shape's own kinks
     column_weights: tuple[float, ...] | None = None  # per output, multiply its |ln error|
     #                                   in the loss (normalised to mean 1); None: all 1.
     #                                   See surrogate.train.validation_column_weights
@@ -110,6 +116,8 @@ class TrainConfig:
             raise InputError(f"outputs = {self.outputs!r} is not known; allowed values: "
                              f"{', '.join(NETWORK_OUTPUTS)}")
         check_heads(self.heads, self.outputs, self.trunk_layers, self.hidden)
+        check_range("tail_fraction", self.tail_fraction, 0.0, 1.0, "(-)", lo_open=True)
+        check_range("tail_weight", self.tail_weight, 0.0, 1e3, "(-)")
         check_range("val_fraction", self.val_fraction, 0.0, 0.5, "(-)", lo_open=True)
         check_range("test_fraction", self.test_fraction, 0.0, 0.5, "(-)")
         check_range("batch_size", self.batch_size, 1, 1e6, "rows")
@@ -132,7 +140,8 @@ class TrainConfig:
     def to_json(self) -> dict:
         """The hyperparameters as stored in meta.json (``column_weights`` only when set,
         ``features`` only when not "physics", ``outputs`` only when not "all", ``heads``,
-        ``trunk_layers``, ``init_seed`` and ``shape`` only when set, so that older records compare
+        ``trunk_layers``, ``init_seed`` and ``shape`` only when set, ``tail_fraction`` and
+        ``tail_weight`` only with the "l1-tail" loss, so that older records compare
         equal)."""
         out = asdict(self) | {"hidden": list(self.hidden)}
         if self.features == "physics":
@@ -147,6 +156,8 @@ class TrainConfig:
             del out["init_seed"]
         if self.shape is None:
             del out["shape"]
+        if self.loss != "l1-tail":
+            del out["tail_fraction"], out["tail_weight"]
         if self.column_weights is None:
             del out["column_weights"]
         else:

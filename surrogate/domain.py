@@ -373,10 +373,31 @@ def modal_features(cont: np.ndarray) -> np.ndarray:
     return out.reshape(len(cont), N_MODAL)
 
 
+# The lags between kinks a shape has. A flat-top has four kinks (the ends of its two
+# ramps), so all of LAG_NAMES; a half-sine and a Watts hump (a circular arc) only two, at
+# its ends, so the lags L, b, |b-L| and b+L: for them the others are the lags of kinks
+# that are not there (the flat-top's ramp fraction applied to a smooth profile).
+SHAPE_LAGS = {"flat-top": LAG_NAMES, "half-sine": ("L", "b", "|b-L|", "b+L"),
+              "watts": ("L", "b", "|b-L|", "b+L")}
+# (shapes, N_MODAL): 1 where the modal feature's lag is one of the shape's (the layout of
+# modal_features: cos then sin, each mode by lag)
+_KINK_MASK = np.array([np.tile([lag in SHAPE_LAGS[shape] for lag in LAG_NAMES], 2 * N_MODES)
+                       for shape in SHAPES], dtype=float)
+
+
+def kink_modal_features(shape_idx: np.ndarray, cont: np.ndarray) -> np.ndarray:
+    """:func:`modal_features` with the lags a row's shape does not have (SHAPE_LAGS) set to
+    0: a half-sine's or Watts hump's ringing left by a kink it has not got."""
+    return modal_features(cont) * _KINK_MASK[np.asarray(shape_idx, dtype=np.int64)]
+
+
 # The feature sets a model can be trained on (its meta.json records which):
-#   "physics"  one-hot shape, ln inputs, the physics features (format version 2 models)
-#   "modal"    the same, then the modal phase features
-FEATURE_SETS = {"physics": N_FEATURES, "modal": N_FEATURES + N_MODAL}
+#   "physics"      one-hot shape, ln inputs, the physics features (format version 2 models)
+#   "modal"        the same, then the modal phase features
+#   "modal-kinks"  the same, with each shape's modal phase features of its own kinks only
+#                  (the others 0; kink_modal_features)
+FEATURE_SETS = {"physics": N_FEATURES, "modal": N_FEATURES + N_MODAL,
+                "modal-kinks": N_FEATURES + N_MODAL}
 assert tuple(FEATURE_SETS) == config.FEATURE_SETS
 
 
@@ -443,7 +464,8 @@ def features(shape_idx: np.ndarray, cont: np.ndarray, dtype=np.float64,
     natural log of the four continuous inputs (SI), then the :data:`N_PHYSICS` physics
     features (see :func:`physics_features`), already mapped to about [-1, 1] over the
     training domain, and for ``feature_set="modal"`` the :data:`N_MODAL` modal phase
-    features (:func:`modal_features`, in [-1, 1]). The model scales the first seven to
+    features (:func:`modal_features`, in [-1, 1]; "modal-kinks": those of the row's
+    shape's own kinks, :func:`kink_modal_features`). The model scales the first seven to
     [-1, 1] with buffers of its own (the other columns get the identity scaling there).
     Computed in float64 and rounded once, so float32 features equal float64 ones cast to
     float32."""
@@ -455,7 +477,9 @@ def features(shape_idx: np.ndarray, cont: np.ndarray, dtype=np.float64,
     x[:, len(SHAPES):N_BASE_FEATURES] = np.log(cont)
     if len(shape_idx):
         x[:, N_BASE_FEATURES:N_FEATURES] = physics_features(shape_idx, cont)
-        if width > N_FEATURES:
+        if feature_set == "modal-kinks":
+            x[:, N_FEATURES:] = kink_modal_features(shape_idx, cont)
+        elif width > N_FEATURES:
             x[:, N_FEATURES:] = modal_features(cont)
     return x
 

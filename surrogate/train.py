@@ -156,16 +156,28 @@ def fit(x_train: np.ndarray, y_train: np.ndarray, x_val: np.ndarray, y_val: np.n
 
 
 def _loss_function(name: str, y_std: torch.Tensor,
-                   weights: torch.Tensor | None = None) -> Callable:
+                   weights: torch.Tensor | None = None, *, tail_fraction: float = 0.1,
+                   tail_weight: float = 1.0) -> Callable:
     """Per-member loss (members,) of standardised predictions and targets
     (members, n, n_outputs): "l1" the mean |ln(pred / true)| (the standardised difference
-    times the output's standard deviation), "mse" the mean squared standardised difference;
-    each output's term times its weight when ``weights`` (n_outputs,) are given."""
+    times the output's standard deviation), "mse" the mean squared standardised difference,
+    "l1-tail" the l1 plus ``tail_weight`` times, for each output, the mean of the largest
+    ``tail_fraction`` of the n rows' |ln(pred / true)| (at least one row), averaged over
+    the outputs; each output's term times its weight when ``weights`` (n_outputs,) are
+    given."""
     if name not in LOSSES:
         raise InputError(f"loss = {name!r} is not known; allowed values: {', '.join(LOSSES)}")
-    if name == "l1":
+    if name in ("l1", "l1-tail"):
         scale = y_std if weights is None else y_std * weights
-        return lambda pred, target: ((pred - target) * scale).abs().mean(dim=(1, 2))
+        if name == "l1":
+            return lambda pred, target: ((pred - target) * scale).abs().mean(dim=(1, 2))
+
+        def l1_tail(pred, target):
+            err = ((pred - target) * scale).abs()
+            k = max(1, math.ceil(tail_fraction * err.shape[1]))
+            tail = err.topk(k, dim=1, sorted=False).values.mean(dim=(1, 2))
+            return err.mean(dim=(1, 2)) + tail_weight * tail
+        return l1_tail
     if weights is None:
         return lambda pred, target: ((pred - target) ** 2).mean(dim=(1, 2))
     return lambda pred, target: ((pred - target) ** 2 * weights).mean(dim=(1, 2))
@@ -394,7 +406,8 @@ def _fit(x_train, y_train, x_val, y_val, config, bounds, progress, state_file=No
     loss_of = _loss_function(
         config.loss, torch.as_tensor(y_std, dtype=torch.float32),
         None if config.column_weights is None
-        else torch.as_tensor(config.column_weights, dtype=torch.float32))
+        else torch.as_tensor(config.column_weights, dtype=torch.float32),
+        tail_fraction=config.tail_fraction, tail_weight=config.tail_weight)
     # fused: one kernel for all parameters instead of a loop over them (the same update,
     # repeatable; 5 x 128 in this loop: 0.87-0.91 of the time per step on two threads,
     # 0.90-1.09 on one; benchmarks/bench_training.py)

@@ -157,7 +157,8 @@ def test_modal_features_against_the_modes_of_each_tyre_factor():
     assert np.all(np.abs(x[:, domain.N_FEATURES:]) <= 1)
     np.testing.assert_array_equal(domain.features(shape, cont, np.float32, "modal"),
                                   x.astype(np.float32))
-    with pytest.raises(InputError, match="features = 'fourier' is not known.*physics, modal"):
+    with pytest.raises(InputError,
+                       match="features = 'fourier' is not known.*physics, modal, modal-kinks"):
         domain.features(shape, cont, feature_set="fourier")
     with pytest.raises(InputError, match="n_features = 22 does not match features = 'modal'"):
         ModelConfig(n_features=22, features="modal")
@@ -166,6 +167,43 @@ def test_modal_features_against_the_modes_of_each_tyre_factor():
     # the records of models without the modal features stay as they were
     assert "features" not in TrainConfig().to_json()
     assert TrainConfig(features="modal").to_json()["features"] == "modal"
+
+
+def test_kink_modal_features_keep_the_lags_between_the_kinks_each_shape_has():
+    """The lags kept for a shape are, written out by hand, the distances between its kinks
+    as met by the two wheels (front at 0, rear at the wheelbase b): a half-sine and a
+    circular (Watts) hump have kinks at 0 and L only; every lag of the flat-top (kinks at 0,
+    a, L - a, L) is kept. Kept columns equal the "modal" ones, the others are 0."""
+    rng = np.random.default_rng(6)
+    n = 30
+    lo = np.array([domain.BOUNDS[k][0] for k in domain.CONTINUOUS])
+    hi = np.array([domain.BOUNDS[k][1] for k in domain.CONTINUOUS])
+    cont = lo + (hi - lo) * rng.random((n, 4))
+    shape = np.arange(n) % len(domain.SHAPES)
+    modal = domain.features(shape, cont, feature_set="modal")
+    kinks = domain.features(shape, cont, feature_set="modal-kinks")
+    assert kinks.shape == modal.shape
+    np.testing.assert_array_equal(kinks[:, :domain.N_FEATURES], modal[:, :domain.N_FEATURES])
+    b = VOLVO_FL6.wheelbase_m
+    for i, length in enumerate(cont[:, 1]):
+        shape_name = domain.SHAPES[shape[i]]
+        a = (1 - 1.3 / 1.7) / 2 * length
+        ends = [0.0, a, length - a, length] if shape_name == "flat-top" else [0.0, length]
+        # the lags between two kinks of one wheel, and between a kink met by the front
+        # wheel and one met by the rear wheel
+        lags = {round(abs(p - q), 9) for p in ends for q in ends if p != q}
+        lags |= {round(abs(b + p - q), 9) for p in ends for q in ends}
+        lag_m = domain._lags_m(np.array([length]))[0]
+        feats = kinks[i, domain.N_FEATURES:].reshape(2, domain.N_MODES, len(lag_m))
+        full = modal[i, domain.N_FEATURES:].reshape(2, domain.N_MODES, len(lag_m))
+        kept = [j for j in range(len(lag_m)) if round(lag_m[j], 9) in lags]
+        assert len(kept) == (11 if shape_name == "flat-top" else 4), (shape_name, kept)
+        gone = [j for j in range(len(lag_m)) if j not in kept]
+        np.testing.assert_array_equal(feats[:, :, kept], full[:, :, kept])
+        assert not feats[:, :, gone].any()
+    np.testing.assert_array_equal(domain.features(shape, cont, np.float32, "modal-kinks"),
+                                  kinks.astype(np.float32))
+    assert TrainConfig(features="modal-kinks").model_config.n_features == modal.shape[1]
 
 
 def test_folded_ensemble_equals_the_module():
@@ -499,6 +537,54 @@ def test_l1_loss_is_the_mean_absolute_ln_error_and_fits_the_median(toy_set):
         bias[loss] = float(np.median(pred - logy[te]))
     assert 0.18 < bias["mse"] < 0.32, bias
     assert abs(bias["l1"]) < 0.25 * bias["mse"], bias
+
+
+def test_l1_tail_loss_adds_each_outputs_largest_errors_and_pulls_the_fit_toward_them():
+    from dataclasses import replace
+
+    from surrogate.train import _loss_function, fit
+
+    # the value, computed independently: per member and output, the mean of the largest
+    # ceil(q n) of the n rows' |ln error| (sorted in numpy), averaged over the outputs
+    rng = np.random.default_rng(2)
+    pred, target = rng.normal(size=(2, 2, 7, 3))
+    std, w = np.array([0.5, 2.0, 3.0]), np.array([0.2, 1.0, 1.8])
+    err = np.abs((pred - target) * std) * w
+    for q, k in ((0.3, 3), (0.01, 1), (1.0, 7)):
+        tail = np.sort(err, axis=1)[:, -k:, :].mean(axis=(1, 2))
+        got = _loss_function("l1-tail", torch.tensor(std, dtype=torch.float32),
+                             torch.tensor(w, dtype=torch.float32), tail_fraction=q,
+                             tail_weight=0.7)(
+            torch.tensor(pred, dtype=torch.float32), torch.tensor(target, dtype=torch.float32))
+        assert np.allclose(got.numpy(), err.mean(axis=(1, 2)) + 0.7 * tail, rtol=1e-6), q
+    for bad, msg in (({"tail_fraction": 0.0}, r"tail_fraction = 0 .*\(0, 1\]"),
+                     ({"tail_weight": -1.0}, r"tail_weight = -1 .*\[0, 1000\]")):
+        with pytest.raises(InputError, match=msg):
+            TrainConfig(loss="l1-tail", **bad)
+    assert "tail_weight" not in TrainConfig().to_json()  # older records compare equal
+    assert TrainConfig(loss="l1-tail").to_json()["tail_fraction"] == 0.1
+
+    # the point of it: targets that do not depend on the inputs, 0 on 80 % of the rows and
+    # 1 on 20 %. The l1 fit is their median, 0. With a tail term over the largest 10 % of
+    # the errors, a constant c in [0, 1] costs 0.2 + 0.6 c + w (1 - c) below c = 1/2 (the
+    # 1-valued rows' errors are the largest tenth) and 0.2 + 0.6 c + w c above: for w = 1
+    # the minimum is at c = 1/2, the midpoint between the bulk and the tail.
+    n = 1500
+    lo, hi = (np.log([domain.BOUNDS[k][j] for k in domain.CONTINUOUS]) for j in (0, 1))
+    x = domain.features(rng.integers(0, len(domain.SHAPES), n),
+                        np.exp(lo + rng.random((n, len(lo))) * (hi - lo)))
+    y = np.repeat((rng.random(n) < 0.2).astype(float)[:, None], domain.N_OUTPUTS, axis=1)
+    tr, va, te = np.arange(1000), np.arange(1000, 1250), np.arange(1250, n)
+    base = TrainConfig(hidden=(8,), n_members=2, max_epochs=60, patience=60, batch_size=100)
+    fitted = {}
+    for name, cfg in (("l1", base), ("l1-tail", replace(base, loss="l1-tail",
+                                                         tail_weight=1.0, tail_fraction=0.1))):
+        ens, _ = fit(x[tr], y[tr], x[va], y[va], cfg)
+        with torch.no_grad():
+            pred = ens.log_outputs(torch.as_tensor(x[te], dtype=torch.float32)).mean(0).numpy()
+        fitted[name] = float(np.median(pred))
+    assert abs(fitted["l1"]) < 0.1, fitted
+    assert 0.35 < fitted["l1-tail"] < 0.65, fitted
 
 
 def test_column_weights_multiply_each_outputs_error_and_move_the_fit_where_they_point():

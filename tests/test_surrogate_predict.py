@@ -281,6 +281,15 @@ def test_cli_dataset_train_evaluate(tmp_path, capsys):
     assert json.loads(capsys.readouterr().out)["source"] == "surrogate"
     assert main(["train", "--data", str(d), "--out", str(hd), "--heads", "component"]) == 2
     assert "heads = 'component' needs outputs = 'components'" in capsys.readouterr().err
+    tl = tmp_path / "tail"   # the l1-tail loss and its two parameters, as stored
+    assert main(["train", "--data", str(d), "--out", str(tl), "--hidden", "16", "--members",
+                 "2", "--epochs", "2", "--quiet", "--loss", "l1-tail", "--tail-weight", "0.5",
+                 "--tail-fraction", "0.2"]) == 0
+    tcfg = json.loads((tl / "meta.json").read_text())["train_config"]
+    assert (tcfg["loss"], tcfg["tail_weight"], tcfg["tail_fraction"]) == ("l1-tail", 0.5, 0.2)
+    assert main(["train", "--data", str(d), "--out", str(tl), "--tail-weight", "2"]) == 2
+    assert ("--tail-weight = 2 is given with --loss l1; it is used by --loss l1-tail only"
+            in capsys.readouterr().err)
     assert main(["train", "--data", str(d), "--out", str(w), "--column-weights-from",
                  str(tmp_path / "no-model")]) == 2
     err = capsys.readouterr().err   # the message alone: no epoch bar drawn above it

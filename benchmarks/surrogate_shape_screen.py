@@ -1,0 +1,180 @@
+"""Screen: does a loss or a feature set lower the p95 of one hump shape's network?
+
+Run: python benchmarks/surrogate_shape_screen.py [--shape half-sine] [--epochs 150]
+         [--runs l1,tail-1,kinks,...] [--threads 1] [--out FILE.json]
+
+One member of the registered recipe per run (5 x 128, SiLU, "modal" features, "components"
+outputs, a head per component on a 3-layer trunk, seed 0: the registered split), trained on
+one hump shape's rows (``TrainConfig.shape``), the cosine schedule run to ``--epochs``. The
+registered loss, "l1" (mean |ln error|), trains for the median: a row whose error is large
+pulls no harder than one whose error is small, and the registered members fit their own
+training rows' tail only to 6.6-7.7 % (``benchmarks/surrogate_split_errors.py``), against
+the 5 % target. "l1-tail" adds ``tail_weight`` times, for each output, the mean of the
+largest ``tail_fraction`` of a minibatch's |ln errors|. "kinks" trains on the
+"modal-kinks" features: the modal phase features of the lags between the kinks the shape
+has (for a half-sine or a Watts hump: its two ends), the others 0
+(``surrogate.domain.kink_modal_features``). Each run prints the shape's median,
+worst median, worst p95 and cells at both targets on its training rows (every second) and
+its test rows, the network alone (no residual correction).
+
+The runs (name: what differs from the registered recipe):
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+from _common import load_modal_set, member_screen_config  # benchmarks/ sibling module
+
+import surrogate.train as train_module
+from surrogate import domain
+from surrogate.dataset import write_json
+from surrogate.metrics import relative_error
+from surrogate.train import fit, split_frame
+
+
+def _tail(weight: float, fraction: float) -> dict:
+    return {"loss": "l1-tail", "tail_weight": weight, "tail_fraction": fraction}
+
+
+RUNS = {"l1": {}, "tail-0.5": _tail(0.5, 0.1), "tail-1": _tail(1.0, 0.1),
+        "tail-2": _tail(2.0, 0.1), "tail-1-q05": _tail(1.0, 0.05),
+        "tail-1-q20": _tail(1.0, 0.2), "kinks": {"features": "modal-kinks"},
+        "body": {"drop_wheel_hop": True},
+        "body-kinks": {"features": "modal-kinks", "drop_wheel_hop": True},
+        "physics": {"features": "physics"}, "wd-1e-5": {"weight_decay": 1e-5},
+        "wd-1e-4": {"weight_decay": 1e-4}, "jitter-2": {"jitter": 0.02},
+        "jitter-5": {"jitter": 0.05}, "half-rows": {"train_fraction": 0.5},
+        "quarter-rows": {"train_fraction": 0.25}}
+
+
+def jittered_epoch(s_tr: np.ndarray, c_tr: np.ndarray, sigma: float, feature_set: str,
+                   seed: int):
+    """A stand-in for ``surrogate.train._train_epoch`` that trains each minibatch on its
+    rows' features recomputed at inputs jittered by a factor exp(sigma N(0, 1)) in hump
+    length, speed and tyre factor (the inputs that set the modal phases); the targets stay
+    those of the unjittered rows. ``s_tr``, ``c_tr``: the training rows' shape index and
+    continuous inputs, in the order of the features fit() is given."""
+    import math
+
+    import torch
+
+    rng = np.random.default_rng(seed)
+    cols = [domain.CONTINUOUS.index(k) for k in ("length_m", "speed_m_s", "tyre_factor")]
+
+    def epoch(model, opt, sched, loss_of, xt, yt, gen, m, bs):
+        model.train()
+        n = len(xt)
+        steps = math.ceil(n / bs)
+        perm = torch.stack([torch.randperm(n, generator=gen) for _ in range(m)])
+        total = 0.0
+        for k in range(steps):
+            idx = perm[:, k * bs:(k + 1) * bs]
+            rows = idx.reshape(-1).numpy()
+            c = c_tr[rows].copy()
+            c[:, cols] *= np.exp(sigma * rng.standard_normal((len(rows), len(cols))))
+            x = torch.from_numpy(domain.features(s_tr[rows], c, np.float32, feature_set))
+            loss = loss_of(model(x.reshape(*idx.shape, -1)), yt[idx]).sum()
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            sched.step()
+            total += float(loss.detach()) / m
+        model.eval()
+        return total / steps
+    return epoch
+
+
+def drop_wheel_hop(x: np.ndarray) -> np.ndarray:
+    """``x`` with the modal phase features of the two wheel-hop modes (the 3rd and 4th of
+    ``surrogate.domain.N_MODES``, 15-17 Hz at tyre x 2.2) set to 0: at slow speeds their
+    phase moves by about 20 rad between neighbouring training hump lengths."""
+    x = x.copy()
+    modal = x[:, domain.N_FEATURES:].reshape(len(x), 2, domain.N_MODES, -1)
+    modal[:, :, 2:] = 0
+    return x
+__doc__ += "".join(f"    {k}: {v or 'none (the registered recipe)'}\n" for k, v in RUNS.items())
+
+
+def scores(ens, x, y, rows) -> dict:
+    """The ensemble's relative errors on ``rows`` ("max" the largest component, as served):
+    overall median, worst median, worst p95 and the cells at the 1.5 % and 5 % targets."""
+    import torch
+
+    with torch.no_grad():
+        logs = ens.log_outputs(torch.as_tensor(x[rows], dtype=torch.float32)).numpy()
+    err = relative_error(y[rows], np.exp(domain.complete_outputs(logs).mean(0)
+                                         .astype(np.float64)))
+    med, p95 = np.median(err, 0), np.quantile(err, 0.95, axis=0)
+    return {"median": float(np.median(err)), "worst_median": float(med.max()),
+            "worst_p95": float(p95.max()),
+            "worst_p95_cell": domain.OUTPUT_COLUMNS[int(p95.argmax())],
+            "cells_median": int((med <= 0.015).sum()), "cells_p95": int((p95 <= 0.05).sum())}
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--data", default="data/datasets/ducarne2017")
+    p.add_argument("--shape", choices=domain.SHAPES, default="half-sine")
+    p.add_argument("--epochs", type=int, default=150)
+    p.add_argument("--runs", default="l1,tail-1", help=f"comma-separated: {', '.join(RUNS)}")
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--out", default=None, help="write the figures as JSON here")
+    args = p.parse_args()
+    runs = args.runs.split(",")
+    bad = [r for r in runs if r not in RUNS]
+    if bad:
+        p.error(f"--runs: {bad[0]!r} is not known; allowed: {', '.join(RUNS)}")
+    df, s, c, y, logy, x_modal = load_modal_set(args.data)
+    xs = {"modal": x_modal}
+    base = dataclasses.replace(member_screen_config(args.epochs, args.threads),
+                               shape=args.shape, heads="component", trunk_layers=3)
+    parts = split_frame(df, base)
+    tr, va, te = parts["train"], parts["val"], parts["test"]
+    out = {"shape": args.shape, "epochs": args.epochs, "n_train": int(len(tr)),
+           "n_test": int(len(te)), "runs": {}}
+    for name in runs:
+        changes = dict(RUNS[name])
+        drop = changes.pop("drop_wheel_hop", False)
+        jitter = changes.pop("jitter", 0.0)
+        fraction = changes.pop("train_fraction", 1.0)
+        if fraction < 1:   # every k-th training row, for k times the epochs (equal steps)
+            changes |= {"max_epochs": round(args.epochs / fraction),
+                        "patience": round(args.epochs / fraction)}
+        rows = tr[::round(1 / fraction)]
+        cfg = dataclasses.replace(base, **changes)
+        if cfg.features not in xs:
+            xs[cfg.features] = domain.features(s, c, feature_set=cfg.features)
+        x = drop_wheel_hop(xs[cfg.features]) if drop else xs[cfg.features]
+        t0 = time.perf_counter()
+        saved = train_module._train_epoch
+        if jitter:
+            train_module._train_epoch = jittered_epoch(s[rows], c[rows], jitter, cfg.features,
+                                                       0)
+        try:
+            ens, _ = fit(x[rows], logy[rows], x[va], logy[va], cfg)
+        finally:
+            train_module._train_epoch = saved
+        res = {"changes": RUNS[name], "n_train": int(len(rows)),
+               "seconds": time.perf_counter() - t0,
+               "train": scores(ens, x, y, rows[::2]), "test": scores(ens, x, y, te)}
+        out["runs"][name] = res
+        for part in ("train", "test"):
+            r = res[part]
+            print(f"{name:>10} {part:>5}: median {100 * r['median']:.3f} %, worst median "
+                  f"{100 * r['worst_median']:.2f} %, worst p95 {100 * r['worst_p95']:.2f} % "
+                  f"({r['worst_p95_cell']}), cells at 1.5 % median {r['cells_median']}/184, "
+                  f"at 5 % p95 {r['cells_p95']}/184  [{res['seconds']:.0f} s]", flush=True)
+        if args.out:
+            write_json(Path(args.out), out)
+    if not args.out:
+        print(json.dumps(out, indent=1))
+
+
+if __name__ == "__main__":
+    main()
