@@ -281,12 +281,29 @@ def test_cli_dataset_train_evaluate(tmp_path, capsys):
     assert json.loads(capsys.readouterr().out)["source"] == "surrogate"
     assert main(["train", "--data", str(d), "--out", str(hd), "--heads", "component"]) == 2
     assert "heads = 'component' needs outputs = 'components'" in capsys.readouterr().err
-    tl = tmp_path / "tail"   # the l1-tail loss and its two parameters, as stored
+    tl = tmp_path / "tail"   # the l1-tail loss and its two parameters, as stored, and the
+    #                          modal-kinks features, which the prediction computes again
     assert main(["train", "--data", str(d), "--out", str(tl), "--hidden", "16", "--members",
                  "2", "--epochs", "2", "--quiet", "--loss", "l1-tail", "--tail-weight", "0.5",
-                 "--tail-fraction", "0.2"]) == 0
-    tcfg = json.loads((tl / "meta.json").read_text())["train_config"]
+                 "--tail-fraction", "0.2", "--features", "modal-kinks"]) == 0
+    tmeta = json.loads((tl / "meta.json").read_text())
+    tcfg = tmeta["train_config"]
     assert (tcfg["loss"], tcfg["tail_weight"], tcfg["tail_fraction"]) == ("l1-tail", 0.5, 0.2)
+    assert tmeta["architecture"]["features"] == "modal-kinks"
+    half_sine = ["--shape", "half-sine", *FLAGS[2:]]
+    assert main(["predict", *half_sine, "--model", str(tl), "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    kinks_model = load_model(tl).network_alone()
+    row = (np.array([1]), np.array([[0.054, 1.7, 30 / 3.6, 1.0]]))
+    with torch.no_grad():   # the network on the features of each set, by hand
+        by_hand = {fs: np.exp(domain.complete_outputs(kinks_model.ensemble.log_outputs(
+            torch.as_tensor(domain.features(*row, np.float32, fs))).numpy()).mean(0))[0]
+                   for fs in ("modal-kinks", "modal")}
+    got = kinks_model.predict_arrays(*row).value_m_s[0]
+    np.testing.assert_allclose(got, by_hand["modal-kinks"], rtol=1e-5)
+    assert np.abs(got / by_hand["modal"] - 1).max() > 1e-4   # the mask is what it runs on
+    assert np.isclose(doc["ppv_mm_s"]["max"][0], 1e3 * got[domain.OUTPUT_COLUMNS.index(
+        "ppv_max_02m")], rtol=1e-4)
     assert main(["train", "--data", str(d), "--out", str(tl), "--tail-weight", "2"]) == 2
     assert ("--tail-weight = 2 is given with --loss l1; it is used by --loss l1-tail only"
             in capsys.readouterr().err)
