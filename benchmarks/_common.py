@@ -78,8 +78,9 @@ def load_modal_set(data: str):
 
 def member_scores(ens, x, y, rows) -> dict:
     """The ensemble's relative errors on ``rows`` (each member's "max" its largest
-    component, as predict does): median, worst median, worst p95, the cells' p95 (min,
-    median, max) and the worst p95 of the near road's x and y cells (2-4 m)."""
+    component, as predict does): median, worst median, worst p95 (and its cell), the
+    cells' p95 (min, median, max), the worst p95 of the near road's x and y cells
+    (2-4 m), and the cells at the 1.5 % median and 5 % p95 targets."""
     import numpy as np
     import torch
 
@@ -90,13 +91,15 @@ def member_scores(ens, x, y, rows) -> dict:
         logs = ens.log_outputs(torch.as_tensor(x[rows], dtype=torch.float32)).numpy()
     pred = domain.complete_outputs(logs).mean(0)
     err = relative_error(y[rows], np.exp(pred.astype(np.float64)))
-    p95 = np.quantile(err, 0.95, axis=0)
+    p95, med = np.quantile(err, 0.95, axis=0), np.median(err, axis=0)
     near = [j for j, n in enumerate(domain.OUTPUT_COLUMNS)
             if n.rsplit("_", 2)[-2] in ("x", "y") and int(n[-3:-1]) <= 4]
-    return {"median": float(np.median(err)), "worst_median": float(np.median(err, 0).max()),
+    return {"median": float(np.median(err)), "worst_median": float(med.max()),
             "worst_p95": float(p95.max()),
+            "worst_p95_cell": domain.OUTPUT_COLUMNS[int(p95.argmax())],
             "cell_p95_min_median_max": [float(v) for v in np.quantile(p95, [0, 0.5, 1])],
-            "near_xy_worst_p95": float(p95[near].max())}
+            "near_xy_worst_p95": float(p95[near].max()),
+            "cells_median": int((med <= 0.015).sum()), "cells_p95": int((p95 <= 0.05).sum())}
 
 
 def split_scores(summary: dict) -> dict:

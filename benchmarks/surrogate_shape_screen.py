@@ -1,7 +1,7 @@
 """Screen: does a loss or a feature set lower the p95 of one hump shape's network?
 
 Run: python benchmarks/surrogate_shape_screen.py [--shape half-sine] [--epochs 150]
-         [--runs l1,tail-1,kinks,...] [--threads 1] [--out FILE.json]
+         [--runs l1,tail-1,kinks,...] [--threads 1] [--init-seed S] [--out FILE.json]
 
 One member of the registered recipe per run (5 x 128, SiLU, "modal" features, "components"
 outputs, a head per component on a 3-layer trunk, seed 0: the registered split), trained on
@@ -29,12 +29,15 @@ import time
 from pathlib import Path
 
 import numpy as np
-from _common import load_modal_set, member_screen_config  # benchmarks/ sibling module
+from _common import (  # benchmarks/ sibling module
+    load_modal_set,
+    member_scores,
+    member_screen_config,
+)
 
 import surrogate.train as train_module
 from surrogate import domain
 from surrogate.dataset import write_json
-from surrogate.metrics import relative_error
 from surrogate.train import fit, split_frame
 
 
@@ -42,15 +45,13 @@ def _tail(weight: float, fraction: float) -> dict:
     return {"loss": "l1-tail", "tail_weight": weight, "tail_fraction": fraction}
 
 
+# the runs of docs/surrogate.md, "Session 27"
 RUNS = {"l1": {}, "tail-0.5": _tail(0.5, 0.1), "tail-1": _tail(1.0, 0.1),
-        "tail-2": _tail(2.0, 0.1), "tail-1-q05": _tail(1.0, 0.05),
-        "tail-1-q20": _tail(1.0, 0.2), "kinks": {"features": "modal-kinks"},
-        "body": {"drop_wheel_hop": True},
-        "body-kinks": {"features": "modal-kinks", "drop_wheel_hop": True},
-        "physics": {"features": "physics"}, "wd-1e-5": {"weight_decay": 1e-5},
+        "tail-2": _tail(2.0, 0.1), "kinks": {"features": "modal-kinks"},
+        "body": {"drop_wheel_hop": True}, "physics": {"features": "physics"},
         "wd-1e-4": {"weight_decay": 1e-4}, "jitter-2": {"jitter": 0.02},
-        "jitter-5": {"jitter": 0.05}, "half-rows": {"train_fraction": 0.5},
-        "quarter-rows": {"train_fraction": 0.25}}
+        "half-rows": {"train_fraction": 0.5}, "quarter-rows": {"train_fraction": 0.25},
+        "wide": {"hidden": (256,) * 5}}
 
 
 def jittered_epoch(s_tr: np.ndarray, c_tr: np.ndarray, sigma: float, feature_set: str,
@@ -101,22 +102,6 @@ def drop_wheel_hop(x: np.ndarray) -> np.ndarray:
 __doc__ += "".join(f"    {k}: {v or 'none (the registered recipe)'}\n" for k, v in RUNS.items())
 
 
-def scores(ens, x, y, rows) -> dict:
-    """The ensemble's relative errors on ``rows`` ("max" the largest component, as served):
-    overall median, worst median, worst p95 and the cells at the 1.5 % and 5 % targets."""
-    import torch
-
-    with torch.no_grad():
-        logs = ens.log_outputs(torch.as_tensor(x[rows], dtype=torch.float32)).numpy()
-    err = relative_error(y[rows], np.exp(domain.complete_outputs(logs).mean(0)
-                                         .astype(np.float64)))
-    med, p95 = np.median(err, 0), np.quantile(err, 0.95, axis=0)
-    return {"median": float(np.median(err)), "worst_median": float(med.max()),
-            "worst_p95": float(p95.max()),
-            "worst_p95_cell": domain.OUTPUT_COLUMNS[int(p95.argmax())],
-            "cells_median": int((med <= 0.015).sum()), "cells_p95": int((p95 <= 0.05).sum())}
-
-
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--data", default="data/datasets/ducarne2017")
@@ -124,6 +109,9 @@ def main() -> None:
     p.add_argument("--epochs", type=int, default=150)
     p.add_argument("--runs", default="l1,tail-1", help=f"comma-separated: {', '.join(RUNS)}")
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--init-seed", type=int, default=None,
+                   help="seed of the initial weights and batch order (default: 0, the "
+                   "split's); another one measures the screen's scatter")
     p.add_argument("--out", default=None, help="write the figures as JSON here")
     args = p.parse_args()
     runs = args.runs.split(",")
@@ -133,11 +121,12 @@ def main() -> None:
     df, s, c, y, logy, x_modal = load_modal_set(args.data)
     xs = {"modal": x_modal}
     base = dataclasses.replace(member_screen_config(args.epochs, args.threads),
-                               shape=args.shape, heads="component", trunk_layers=3)
+                               shape=args.shape, heads="component", trunk_layers=3,
+                               init_seed=args.init_seed)
     parts = split_frame(df, base)
     tr, va, te = parts["train"], parts["val"], parts["test"]
-    out = {"shape": args.shape, "epochs": args.epochs, "n_train": int(len(tr)),
-           "n_test": int(len(te)), "runs": {}}
+    out = {"shape": args.shape, "epochs": args.epochs, "init_seed": args.init_seed,
+           "n_train": int(len(tr)), "n_test": int(len(te)), "runs": {}}
     for name in runs:
         changes = dict(RUNS[name])
         drop = changes.pop("drop_wheel_hop", False)
@@ -162,7 +151,8 @@ def main() -> None:
             train_module._train_epoch = saved
         res = {"changes": RUNS[name], "n_train": int(len(rows)),
                "seconds": time.perf_counter() - t0,
-               "train": scores(ens, x, y, rows[::2]), "test": scores(ens, x, y, te)}
+               "train": member_scores(ens, x, y, rows[::2]),
+               "test": member_scores(ens, x, y, te)}
         out["runs"][name] = res
         for part in ("train", "test"):
             r = res[part]

@@ -2,7 +2,7 @@
 
 Run: python benchmarks/surrogate_sweep.py [--model DIR_OR_SOIL ...] [--network-alone]
          [--shape half-sine] [--height-mm 65] [--length-m 5.4] [--speed-kmh 12]
-         [--tyre-factor 2.2] [--sweep speed_kmh|length_m] [--from 10.1] [--to 21.6]
+         [--tyre-factor 2.2] [--sweep speed_kmh|length_m] [--from A] [--to B]
          [--points 81] [--outputs kbf_max_y_05m,kbf_max_z_05m,ppv_y_05m,kbf_max_y_12m]
          [--plot FILE.png] [--out FILE.json]
 
@@ -30,26 +30,19 @@ from pathlib import Path
 
 import numpy as np
 
-from highfi.pipeline import run
 from highfi.road import Hump
 from highfi.scenario import Scenario
 from surrogate import domain
-from surrogate.dataset import write_json
+from surrogate.dataset import HighfiRunner, result_row, write_json
 from surrogate.metrics import relative_error
 from surrogate.predict import load_model
 
 OUTPUTS = "kbf_max_y_05m,kbf_max_z_05m,ppv_y_05m,kbf_max_y_12m"
 
 
-def solver_outputs(scenario: Scenario) -> np.ndarray:
-    """The 184 outputs (m/s) of the full solver, in :data:`domain.OUTPUT_COLUMNS` order."""
-    res = run(scenario, integrator="foh")
-    out = []
-    for name in domain.OUTPUT_COLUMNS:
-        ind, comp, dist = name.rsplit("_", 2)
-        values = res.ppv_m_s if ind == "ppv" else res.kbf_max_m_s
-        out.append(values[comp][domain.DISTANCES_M.index(float(dist[:-1]))])
-    return np.array(out)
+# each sweep's input, its factor to SI and its default range
+SWEEPS = {"speed_kmh": ("speed_m_s", 1 / 3.6, (10.1, 21.6)),
+          "length_m": ("length_m", 1.0, (3.0, 7.5))}
 
 
 def main() -> None:
@@ -64,8 +57,10 @@ def main() -> None:
     p.add_argument("--speed-kmh", type=float, default=12.0)
     p.add_argument("--tyre-factor", type=float, default=2.2)
     p.add_argument("--sweep", choices=("speed_kmh", "length_m"), default="speed_kmh")
-    p.add_argument("--from", dest="start", type=float, default=10.1)
-    p.add_argument("--to", dest="stop", type=float, default=21.6)
+    p.add_argument("--from", dest="start", type=float, default=None,
+                   help="start of the sweep, in the sweep's unit (speed 10.1 km/h, length 3 m)")
+    p.add_argument("--to", dest="stop", type=float, default=None,
+                   help="end of the sweep (speed 21.6 km/h, length 7.5 m)")
     p.add_argument("--points", type=int, default=81)
     p.add_argument("--outputs", default=OUTPUTS, help=f"comma-separated ({OUTPUTS})")
     p.add_argument("--plot", default=None, help="write a PNG of the sweep here")
@@ -76,15 +71,23 @@ def main() -> None:
     if unknown:
         p.error(f"--outputs: {unknown[0]!r} is not an output column (e.g. kbf_max_y_05m)")
     j = [domain.OUTPUT_COLUMNS.index(c) for c in cols]
+    key, factor, default = SWEEPS[args.sweep]
+    args.start = default[0] if args.start is None else args.start
+    args.stop = default[1] if args.stop is None else args.stop
+    lo, hi = domain.BOUNDS[key]
+    for flag, value in (("--from", args.start), ("--to", args.stop)):
+        if not lo <= value * factor <= hi * (1 + 1e-9):
+            p.error(f"{flag} = {value:g} is outside the training domain of {args.sweep}: "
+                    f"{lo / factor:g}-{hi / factor:g}")
     grid = np.linspace(args.start, args.stop, args.points)
     base = {"height_m": args.height_mm / 1e3, "length_m": args.length_m,
             "speed_m_s": args.speed_kmh / 3.6, "tyre_factor": args.tyre_factor}
-    key, factor = ("speed_m_s", 1 / 3.6) if args.sweep == "speed_kmh" else ("length_m", 1.0)
     cont = np.array([[base[k] if k != key else g * factor for k in domain.CONTINUOUS]
                      for g in grid])
     shape_idx = np.full(len(grid), domain.SHAPES.index(args.shape))
     t0 = time.perf_counter()
-    truth = np.array([solver_outputs(Scenario(Hump(args.shape, h, L), v, tf))
+    runner = HighfiRunner(integrator="foh")   # the training set's runner
+    truth = np.array([result_row(runner(Scenario(Hump(args.shape, h, L), v, tf)))
                       for h, L, v, tf in cont])[:, j]
     print(f"{args.shape} {args.height_mm:g} mm, {args.sweep} {args.start:g}-{args.stop:g} in "
           f"{args.points} points, full solver {time.perf_counter() - t0:.0f} s")

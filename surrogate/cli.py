@@ -79,10 +79,10 @@ def _add_training(p) -> None:
                    "aims at the median; mse: mean squared standardised error; l1-tail: "
                    "l1 plus --tail-weight x the mean of each output's largest "
                    "--tail-fraction of a minibatch's errors, aims at the p95 too)")
-    p.add_argument("--tail-fraction", type=float, default=d.tail_fraction,
+    p.add_argument("--tail-fraction", type=float, default=None,
                    help=f"l1-tail only: the share of a minibatch's rows in each output's "
                    f"tail term ({d.tail_fraction:g})")
-    p.add_argument("--tail-weight", type=float, default=d.tail_weight,
+    p.add_argument("--tail-weight", type=float, default=None,
                    help=f"l1-tail only: the weight of the tail term ({d.tail_weight:g})")
     p.add_argument("--features", choices=FEATURE_SETS, default=d.features,
                    help=f"input features ({d.features}; modal: with the modal phase features "
@@ -124,15 +124,20 @@ def _train_config(args):
     check_range("--lr", args.lr, 0, 1, "(-)", lo_open=True)
     check_range("--threads", args.threads, 1, 256, "threads")
     d = TrainConfig()
-    for flag, value, default in (("--tail-fraction", args.tail_fraction, d.tail_fraction),
-                                 ("--tail-weight", args.tail_weight, d.tail_weight)):
-        if args.loss != "l1-tail" and value != default:
+    tail = {}
+    for flag, key, value, (lo, hi, lo_open) in (
+            ("--tail-fraction", "tail_fraction", args.tail_fraction, (0, 1, True)),
+            ("--tail-weight", "tail_weight", args.tail_weight, (0, 1e3, False))):
+        if value is None:
+            tail[key] = getattr(d, key)
+            continue
+        if args.loss != "l1-tail":
             raise InputError(f"{flag} = {value:g} is given with --loss {args.loss}; it is "
                              "used by --loss l1-tail only")
+        tail[key] = check_range(flag, value, lo, hi, "(-)", lo_open=lo_open)
     return TrainConfig(hidden=args.hidden, n_members=args.members, max_epochs=args.epochs,
                        patience=args.patience, batch_size=args.batch_size, lr=args.lr,
-                       loss=args.loss, tail_fraction=args.tail_fraction,
-                       tail_weight=args.tail_weight, features=args.features,
+                       loss=args.loss, **tail, features=args.features,
                        outputs=args.outputs,
                        heads=args.heads, trunk_layers=args.trunk_layers,
                        seed=args.train_seed, init_seed=args.init_seed, threads=args.threads,

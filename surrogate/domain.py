@@ -382,7 +382,7 @@ SHAPE_LAGS = {"flat-top": LAG_NAMES, "half-sine": ("L", "b", "|b-L|", "b+L"),
 # (shapes, N_MODAL): 1 where the modal feature's lag is one of the shape's (the layout of
 # modal_features: cos then sin, each mode by lag)
 _KINK_MASK = np.array([np.tile([lag in SHAPE_LAGS[shape] for lag in LAG_NAMES], 2 * N_MODES)
-                       for shape in SHAPES], dtype=float)
+                       for shape in SHAPES], dtype=np.float32)
 
 
 def kink_modal_features(shape_idx: np.ndarray, cont: np.ndarray) -> np.ndarray:

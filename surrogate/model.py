@@ -9,7 +9,9 @@ shape, the logs of height, length, speed and tyre factor (mapped to [-1, 1] with
 bounds of the training domain) and 15 physics features of a linear vehicle model (linear
 peak tyre force per axle, ground-force spectrum in 13 bands; already about [-1, 1]): the
 22 of the "physics" set; the "modal" set adds 88 modal phase features (the ringing of the
-truck's four modes over the lags between the profile's kinks, in [-1, 1]). Outputs: the
+truck's four modes over the lags between the profile's kinks, in [-1, 1]), and
+"modal-kinks" the same with a half-sine's or Watts hump's lags between kinks it has not
+got set to 0. Outputs: the
 log indicators (ln of m/s), standardised with the training-set mean and standard
 deviation: the 184 of :data:`surrogate.domain.OUTPUT_COLUMNS` (``outputs="all"``), or the
 138 x, y and z ones of :data:`surrogate.domain.COMPONENT_COLUMNS` (``outputs="components"``,
@@ -57,7 +59,8 @@ from surrogate.paths import models_dir
 
 FORMAT = "humpvib-surrogate"
 FORMAT_VERSION = 5  # 2: 7 + 15 input features (physics features of domain.features);
-#                    3: architecture records its feature set ("physics" or "modal");
+#                    3: architecture records its feature set ("physics" or "modal";
+#                       "modal-kinks" since, of the same width);
 #                    4: and its outputs ("all" 184 or "components" 138);
 #                    5: and its heads ("none", or "component" with trunk_layers)
 EXPERTS_FORMAT_VERSION = 6  # a directory of one checkpoint per hump shape (surrogate.experts)
@@ -98,7 +101,8 @@ class ModelConfig:
     activation: str = "silu"
     features: str = "physics"            # the input feature set (domain.FEATURE_SETS):
     #                                      "physics" one-hot shape (3) + 4 ln inputs +
-    #                                      physics (15); "modal" those + modal phases (88)
+    #                                      physics (15); "modal" those + modal phases (88);
+    #                                      "modal-kinks" those of each shape's own kinks
     outputs: str = "all"                 # domain.NETWORK_OUTPUTS: "all" 184 (2 indicators
     #                                      x 4 components x 23 distances) or "components"
     #                                      138 (x, y, z; "max" is their largest)

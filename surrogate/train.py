@@ -163,8 +163,8 @@ def _loss_function(name: str, y_std: torch.Tensor,
     times the output's standard deviation), "mse" the mean squared standardised difference,
     "l1-tail" the l1 plus ``tail_weight`` times, for each output, the mean of the largest
     ``tail_fraction`` of the n rows' |ln(pred / true)| (at least one row), averaged over
-    the outputs; each output's term times its weight when ``weights`` (n_outputs,) are
-    given."""
+    the outputs (n: a minibatch in training; for early stopping, all the validation rows);
+    each output's term times its weight when ``weights`` (n_outputs,) are given."""
     if name not in LOSSES:
         raise InputError(f"loss = {name!r} is not known; allowed values: {', '.join(LOSSES)}")
     if name in ("l1", "l1-tail"):
@@ -174,7 +174,8 @@ def _loss_function(name: str, y_std: torch.Tensor,
 
         def l1_tail(pred, target):
             err = ((pred - target) * scale).abs()
-            k = max(1, math.ceil(tail_fraction * err.shape[1]))
+            # (less a hair: 0.07 x 100 is 7.000000000000001 in floating point)
+            k = max(1, math.ceil(tail_fraction * err.shape[1] - 1e-9))
             tail = err.topk(k, dim=1, sorted=False).values.mean(dim=(1, 2))
             return err.mean(dim=(1, 2)) + tail_weight * tail
         return l1_tail

@@ -557,6 +557,12 @@ def test_l1_tail_loss_adds_each_outputs_largest_errors_and_pulls_the_fit_toward_
                              tail_weight=0.7)(
             torch.tensor(pred, dtype=torch.float32), torch.tensor(target, dtype=torch.float32))
         assert np.allclose(got.numpy(), err.mean(axis=(1, 2)) + 0.7 * tail, rtol=1e-6), q
+    # 7 of 100 rows for 0.07 (whose product with 100 is 7.000000000000001 in floating point)
+    big = torch.tensor(rng.normal(size=(1, 100, 1)), dtype=torch.float32).abs()
+    got = _loss_function("l1-tail", torch.ones(1), tail_fraction=0.07, tail_weight=1.0)(
+        big, torch.zeros_like(big))
+    want = big.mean() + big.flatten().sort().values[-7:].mean()
+    assert torch.isclose(got[0], want, rtol=1e-6)
     for bad, msg in (({"tail_fraction": 0.0}, r"tail_fraction = 0 .*\(0, 1\]"),
                      ({"tail_weight": -1.0}, r"tail_weight = -1 .*\[0, 1000\]")):
         with pytest.raises(InputError, match=msg):

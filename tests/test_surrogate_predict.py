@@ -304,9 +304,14 @@ def test_cli_dataset_train_evaluate(tmp_path, capsys):
     assert np.abs(got / by_hand["modal"] - 1).max() > 1e-4   # the mask is what it runs on
     assert np.isclose(doc["ppv_mm_s"]["max"][0], 1e3 * got[domain.OUTPUT_COLUMNS.index(
         "ppv_max_02m")], rtol=1e-4)
-    assert main(["train", "--data", str(d), "--out", str(tl), "--tail-weight", "2"]) == 2
-    assert ("--tail-weight = 2 is given with --loss l1; it is used by --loss l1-tail only"
-            in capsys.readouterr().err)
+    for flag, value in (("--tail-weight", "2"), ("--tail-fraction", "0.1")):  # even the default
+        assert main(["train", "--data", str(d), "--out", str(tl), flag, value]) == 2
+        assert (f"{flag} = {value} is given with --loss l1; it is used by --loss l1-tail only"
+                in capsys.readouterr().err)
+    assert main(["train", "--data", str(d), "--out", str(tl), "--loss", "l1-tail",
+                 "--tail-fraction", "0"]) == 2
+    assert "--tail-fraction = 0 (-) is out of range; allowed range (0, 1]" in (
+        capsys.readouterr().err)
     assert main(["train", "--data", str(d), "--out", str(w), "--column-weights-from",
                  str(tmp_path / "no-model")]) == 2
     err = capsys.readouterr().err   # the message alone: no epoch bar drawn above it
