@@ -1,4 +1,5 @@
-"""Screen: does a loss or a feature set lower the p95 of one hump shape's network?
+"""Screen: does a loss, a feature set, a regulariser, the data or the width lower the p95
+of one hump shape's network?
 
 Run: python benchmarks/surrogate_shape_screen.py [--shape half-sine] [--epochs 150]
          [--runs l1,tail-1,kinks,...] [--threads 1] [--init-seed S] [--out FILE.json]
@@ -13,7 +14,11 @@ the 5 % target. "l1-tail" adds ``tail_weight`` times, for each output, the mean 
 largest ``tail_fraction`` of a minibatch's |ln errors|. "kinks" trains on the
 "modal-kinks" features: the modal phase features of the lags between the kinks the shape
 has (for a half-sine or a Watts hump: its two ends), the others 0
-(``surrogate.domain.kink_modal_features``). Each run prints the shape's median,
+(``surrogate.domain.kink_modal_features``). "body" sets the wheel-hop modes' phase
+features to 0, "physics" drops the modal phase features; "wd-1e-4" is Adam's weight
+decay; "jitter-2" trains each minibatch on its rows' features at jittered inputs (the
+targets unjittered); "half-rows" and "quarter-rows" train on every 2nd or 4th row for 2 or
+4 times the epochs (equal optimiser steps); "wide" is 5 x 256. Each run prints the shape's median,
 worst median, worst p95 and cells at both targets on its training rows (every second) and
 its test rows, the network alone (no residual correction).
 
@@ -99,6 +104,8 @@ def drop_wheel_hop(x: np.ndarray) -> np.ndarray:
     modal = x[:, domain.N_FEATURES:].reshape(len(x), 2, domain.N_MODES, -1)
     modal[:, :, 2:] = 0
     return x
+
+
 __doc__ += "".join(f"    {k}: {v or 'none (the registered recipe)'}\n" for k, v in RUNS.items())
 
 
