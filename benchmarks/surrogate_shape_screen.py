@@ -16,7 +16,7 @@ largest ``tail_fraction`` of a minibatch's |ln errors|. "kinks" trains on the
 has (for a half-sine or a Watts hump: its two ends), the others 0
 (``surrogate.domain.kink_modal_features``). "body" sets the wheel-hop modes' phase
 features to 0, "physics" drops the modal phase features; "wd-1e-4" is Adam's weight
-decay; "jitter-2" trains each minibatch on its rows' features at jittered inputs (the
+decay; "jitter-2" trains each epoch on the rows' features at freshly jittered inputs (the
 targets unjittered); "half-rows" and "quarter-rows" train on every 2nd or 4th row for 2 or
 4 times the epochs (equal optimiser steps); "wide" is 5 x 256. Each run prints the shape's median,
 worst median, worst p95 and cells at both targets on its training rows (every second) and
@@ -59,40 +59,23 @@ RUNS = {"l1": {}, "tail-0.5": _tail(0.5, 0.1), "tail-1": _tail(1.0, 0.1),
         "wide": {"hidden": (256,) * 5}}
 
 
-def jittered_epoch(s_tr: np.ndarray, c_tr: np.ndarray, sigma: float, feature_set: str,
-                   seed: int):
-    """A stand-in for ``surrogate.train._train_epoch`` that trains each minibatch on its
-    rows' features recomputed at inputs jittered by a factor exp(sigma N(0, 1)) in hump
-    length, speed and tyre factor (the inputs that set the modal phases); the targets stay
-    those of the unjittered rows. ``s_tr``, ``c_tr``: the training rows' shape index and
-    continuous inputs, in the order of the features fit() is given."""
-    import math
-
+def jittered_epoch(train_epoch, s_tr: np.ndarray, c_tr: np.ndarray, sigma: float,
+                   feature_set: str, seed: int):
+    """``train_epoch`` (``surrogate.train._train_epoch``) on the training rows' features
+    recomputed, each epoch afresh, at inputs jittered by a factor exp(sigma N(0, 1)) in
+    hump length, speed and tyre factor (the inputs that set the modal phases); the targets
+    stay those of the unjittered rows. ``s_tr``, ``c_tr``: the training rows' shape index
+    and continuous inputs, in the order of the features fit() is given."""
     import torch
 
     rng = np.random.default_rng(seed)
     cols = [domain.CONTINUOUS.index(k) for k in ("length_m", "speed_m_s", "tyre_factor")]
 
     def epoch(model, opt, sched, loss_of, xt, yt, gen, m, bs):
-        model.train()
-        n = len(xt)
-        steps = math.ceil(n / bs)
-        perm = torch.stack([torch.randperm(n, generator=gen) for _ in range(m)])
-        total = 0.0
-        for k in range(steps):
-            idx = perm[:, k * bs:(k + 1) * bs]
-            rows = idx.reshape(-1).numpy()
-            c = c_tr[rows].copy()
-            c[:, cols] *= np.exp(sigma * rng.standard_normal((len(rows), len(cols))))
-            x = torch.from_numpy(domain.features(s_tr[rows], c, np.float32, feature_set))
-            loss = loss_of(model(x.reshape(*idx.shape, -1)), yt[idx]).sum()
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
-            sched.step()
-            total += float(loss.detach()) / m
-        model.eval()
-        return total / steps
+        c = c_tr.copy()
+        c[:, cols] *= np.exp(sigma * rng.standard_normal((len(c), len(cols))))
+        x = torch.from_numpy(domain.features(s_tr, c, np.float32, feature_set))
+        return train_epoch(model, opt, sched, loss_of, x, yt, gen, m, bs)
     return epoch
 
 
@@ -150,8 +133,8 @@ def main() -> None:
         t0 = time.perf_counter()
         saved = train_module._train_epoch
         if jitter:
-            train_module._train_epoch = jittered_epoch(s[rows], c[rows], jitter, cfg.features,
-                                                       0)
+            train_module._train_epoch = jittered_epoch(saved, s[rows], c[rows], jitter,
+                                                       cfg.features, 0)
         try:
             ens, _ = fit(x[rows], logy[rows], x[va], logy[va], cfg)
         finally:
