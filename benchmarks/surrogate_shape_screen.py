@@ -18,9 +18,12 @@ has (for a half-sine or a Watts hump: its two ends), the others 0
 features to 0, "physics" drops the modal phase features; "wd-1e-4" is Adam's weight
 decay; "jitter-2" trains each epoch on the rows' features at freshly jittered inputs (the
 targets unjittered); "half-rows" and "quarter-rows" train on every 2nd or 4th row for 2 or
-4 times the epochs (equal optimiser steps); "wide" is 5 x 256. Each run prints the shape's median,
-worst median, worst p95 and cells at both targets on its training rows (every second) and
-its test rows, the network alone (no residual correction).
+4 times the epochs (equal optimiser steps); "wide" is 5 x 256; "speed-amp" and
+"speed-amp-2" multiply the modal phase features by v / v_max and by its square (the
+ringing a kink leaves grows with the speed; docs/surrogate.md "Session 28"). Each run
+prints the shape's median, worst median, worst p95 and cells at both targets on its
+training rows (every second) and its test rows, the network alone (no residual
+correction).
 
 The runs (name: what differs from the registered recipe):
 """
@@ -50,13 +53,14 @@ def _tail(weight: float, fraction: float) -> dict:
     return {"loss": "l1-tail", "tail_weight": weight, "tail_fraction": fraction}
 
 
-# the runs of docs/surrogate.md, "Session 27"
+# the runs of docs/surrogate.md, "Session 27" and "Session 28"
 RUNS = {"l1": {}, "tail-0.5": _tail(0.5, 0.1), "tail-1": _tail(1.0, 0.1),
         "tail-2": _tail(2.0, 0.1), "kinks": {"features": "modal-kinks"},
         "body": {"drop_wheel_hop": True}, "physics": {"features": "physics"},
         "wd-1e-4": {"weight_decay": 1e-4}, "jitter-2": {"jitter": 0.02},
         "half-rows": {"train_fraction": 0.5}, "quarter-rows": {"train_fraction": 0.25},
-        "wide": {"hidden": (256,) * 5}}
+        "wide": {"hidden": (256,) * 5}, "speed-amp": {"speed_power": 1.0},
+        "speed-amp-2": {"speed_power": 2.0}}
 
 
 def jittered_epoch(train_epoch, s_tr: np.ndarray, c_tr: np.ndarray, sigma: float,
@@ -86,6 +90,17 @@ def drop_wheel_hop(x: np.ndarray) -> np.ndarray:
     x = x.copy()
     modal = x[:, domain.N_FEATURES:].reshape(len(x), 2, domain.N_MODES, -1)
     modal[:, :, 2:] = 0
+    return x
+
+
+def speed_amplitude(x: np.ndarray, c: np.ndarray, power: float) -> np.ndarray:
+    """``x`` with the modal phase features times (v / v_max)^power: the ringing a kink
+    leaves has an amplitude proportional to the step in vertical velocity, slope change
+    times v, so a slow crossing rings less than its unscaled features say."""
+    x = x.copy()
+    v = c[:, domain.CONTINUOUS.index("speed_m_s")]
+    v_max = domain.BOUNDS["speed_m_s"][1]
+    x[:, domain.N_FEATURES:] *= ((v / v_max) ** power)[:, None].astype(x.dtype)
     return x
 
 
@@ -120,6 +135,7 @@ def main() -> None:
     for name in runs:
         changes = dict(RUNS[name])
         drop = changes.pop("drop_wheel_hop", False)
+        power = changes.pop("speed_power", 0.0)
         jitter = changes.pop("jitter", 0.0)
         fraction = changes.pop("train_fraction", 1.0)
         if fraction < 1:   # every k-th training row, for k times the epochs (equal steps)
@@ -130,6 +146,8 @@ def main() -> None:
         if cfg.features not in xs:
             xs[cfg.features] = domain.features(s, c, feature_set=cfg.features)
         x = drop_wheel_hop(xs[cfg.features]) if drop else xs[cfg.features]
+        if power:
+            x = speed_amplitude(x, c, power)
         t0 = time.perf_counter()
         saved = train_module._train_epoch
         if jitter:

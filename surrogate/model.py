@@ -516,10 +516,11 @@ def _read_state(path: Path, fname: str) -> dict[str, torch.Tensor]:
     return state
 
 
-def load_checkpoint(ckpt_dir: str | Path) -> tuple[Ensemble, dict]:
-    """(model in eval mode, meta) from a checkpoint directory, or :class:`InputError`."""
+def load_checkpoint(ckpt_dir: str | Path, meta: dict | None = None) -> tuple[Ensemble, dict]:
+    """(model in eval mode, meta) from a checkpoint directory, or :class:`InputError`;
+    ``meta``: its meta.json as :func:`read_meta` gave it, if the caller has read it."""
     d = Path(ckpt_dir)
-    meta = read_meta(d)
+    meta = read_meta(d) if meta is None else meta
     fname = meta["weights"]["file"]
     wp = d / fname
     if not wp.is_file():

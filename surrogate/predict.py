@@ -378,7 +378,7 @@ def load_model(soil_or_path: str | Path) -> SurrogateModel:
         from surrogate.experts import load_experts
 
         return load_experts(path, meta)
-    ensemble, meta = load_checkpoint(path)
+    ensemble, meta = load_checkpoint(path, meta)
     correction = load_correction(path, meta)
     try:   # SurrogateModel checks the interval's scale name
         model = SurrogateModel(ensemble, meta, path, correction)
