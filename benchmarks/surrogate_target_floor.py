@@ -57,6 +57,8 @@ def main() -> None:
     p.add_argument("--cache", default=str(Path.home() / ".cache/humpvib/path_spreading"))
     p.add_argument("--out", default=None)
     args = p.parse_args()
+    if not 0.1 <= args.h < 0.5:
+        p.error(f"--h {args.h:g}: allowed range [0.1, 0.5) m, finer than the production 0.5 m")
 
     from path_spreading import green_at  # benchmarks/ sibling module
     from tqdm import tqdm
