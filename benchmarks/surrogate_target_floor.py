@@ -36,10 +36,11 @@ import numpy as np
 
 def deviation(a: np.ndarray, ref: np.ndarray) -> dict:
     """Median and 95th percentile of |a / ref - 1| over all entries, and the worst
-    column's 95th percentile (rows x columns)."""
-    r = np.abs(np.asarray(a) / np.asarray(ref) - 1)
-    return {"median": float(np.median(r)), "p95": float(np.quantile(r, 0.95)),
-            "worst_column_p95": float(np.quantile(r, 0.95, axis=0).max())}
+    column's 95th percentile (rows x columns): those of ``path_spreading.stats``."""
+    from path_spreading import stats  # benchmarks/ sibling module
+
+    st = stats(a, ref)
+    return {"median": st["median"], "p95": st["p95"], "worst_column_p95": st["worst_cell_p95"]}
 
 
 def main() -> None:
