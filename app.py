@@ -54,10 +54,12 @@ def load_green(soil: str, stamp: tuple):
 
 
 @st.cache_data(show_spinner=False, max_entries=1024)
-def surrogate_result(key: str, model_dir: str, stamp: tuple, max_uncertainty: float):
+def surrogate_result(key: str, model_dir: str, stamp: tuple, max_uncertainty: float,
+                     accuracy_gate: bool):
     scenario = core.Scenario.from_dict(json.loads(key))
     t0 = time.perf_counter()
-    est = core.surrogate_estimate(load_surrogate(model_dir, stamp), scenario, max_uncertainty)
+    est = core.surrogate_estimate(load_surrogate(model_dir, stamp), scenario, max_uncertainty,
+                                  accuracy_gate)
     est.seconds = time.perf_counter() - t0
     return est
 
@@ -88,6 +90,7 @@ def _init_state(soil_ids: list[str]) -> None:
     ss.setdefault("period", "night")
     ss.setdefault("distance_m", 8.0)
     ss.setdefault("max_uncertainty_pct", 100 * core.DEFAULT_MAX_UNCERTAINTY)
+    ss.setdefault("accuracy_gate", True)
     ss.setdefault("comparison", [])
     ss.setdefault("validated", None)
 
@@ -136,9 +139,19 @@ def sidebar(soils: list[core.SoilInfo]) -> dict:
                         key="max_uncertainty_pct", step=1.0, format="%.1f",
                         help="Ensemble spread (std of ln over the members) of PPV or KB_F,max "
                              "at any distance.")
+        st.checkbox("Full solver where the surrogate may miss its accuracy target",
+                    key="accuracy_gate",
+                    help="The model's accuracy gate (surrogate gate): the surrogate answers "
+                         "only where its calibrated interval is narrow enough that, on its "
+                         "held-out scenarios, the answers kept a median of 1.5 % and a 95th "
+                         "percentile of 5 % relative error in every cell; the full solver "
+                         "answers the rest (about a quarter of the scenarios for "
+                         "ducarne2017, 0.3-1 s each). Off: the surrogate answers everything "
+                         "in its domain.")
     ss = st.session_state
     return {k: ss[k] for k in (*core.DEFAULT_INPUTS, "building_type", "frequency_hz", "area",
-                               "period", "distance_m", "max_uncertainty_pct")}
+                               "period", "distance_m", "max_uncertainty_pct",
+                               "accuracy_gate")}
 
 
 def check_assessment_inputs(inp: dict) -> None:
@@ -328,7 +341,8 @@ def page(t_start: float) -> None:
     if info.has_model:
         stamp = core.file_stamp(*sorted(info.model_dir.glob("*")))
         try:
-            sur = surrogate_result(key, str(info.model_dir), stamp, max_unc)
+            sur = surrogate_result(key, str(info.model_dir), stamp, max_unc,
+                                   bool(inp["accuracy_gate"]))
         except InputError as exc:
             sur_problem = f"The surrogate of soil {info.id} cannot be used: {exc}"
         except Exception as exc:  # noqa: BLE001 - a broken model must not hide the solver
@@ -368,7 +382,8 @@ def page(t_start: float) -> None:
         st.success(f"**Source: {core.source_label(sur.source)}**, inside its domain of "
                    f"validity (largest ensemble spread "
                    f"{100 * max(max(sur.spread['ppv_rel']), max(sur.spread['kbf_max_rel'])):.2g} %"
-                   f"). Use 'Validate with full solver' for a full-solver run.")
+                   f")" + (", and within its accuracy gate" if sur.gate_passed else "")
+                   + ". Use 'Validate with full solver' for a full-solver run.")
         for text in sur.notes:
             st.warning(text)
     elif full is not None:
@@ -376,7 +391,7 @@ def page(t_start: float) -> None:
         if sur_problem:
             st.warning(sur_problem)
         if sur is not None and sur.reasons:
-            st.warning("Outside the surrogate's domain of validity: "
+            st.warning("The full solver answers, not the surrogate: "
                        + "; ".join(sur.reasons) + ". Full-solver result shown.")
         st.info(f"**Source: {core.source_label(full.source)}** "
                 f"(highfi.pipeline.run, {full.seconds:.2f} s).")

@@ -237,6 +237,9 @@ class Estimate:
     notes: list[str] = field(default_factory=list)
     histories: dict | None = None
     seconds: float = 0.0
+    # surrogate only: whether its accuracy gate was applied and let it answer (None: the
+    # model has no gate, or the app's setting switched it off)
+    gate_passed: bool | None = None
 
     @property
     def source(self) -> str:
@@ -248,8 +251,12 @@ class Estimate:
 
 
 def surrogate_estimate(model, scenario: Scenario,
-                       max_uncertainty: float = DEFAULT_MAX_UNCERTAINTY) -> Estimate:
-    """The surrogate's estimate, its band and the reasons to fall back (if any)."""
+                       max_uncertainty: float = DEFAULT_MAX_UNCERTAINTY,
+                       accuracy_gate: bool = True) -> Estimate:
+    """The surrogate's estimate, its band and the reasons to fall back (if any): outside
+    its domain, an ensemble spread above ``max_uncertainty``, or (``accuracy_gate``, for
+    a model with a gate: ``surrogate gate``) a calibrated interval wider than the gate,
+    where the surrogate's answers would miss the accuracy target."""
     from surrogate import domain
 
     results, pred = model.predict_with_arrays([scenario])
@@ -274,12 +281,34 @@ def surrogate_estimate(model, scenario: Scenario,
     if not res.in_domain:
         reasons = list(model.domain_report(scenario)) or [
             "outside the surrogate's domain of validity"]
+    gate = getattr(model, "gate", None) if accuracy_gate else None
+    passed = None if gate is None else bool(gate.answered(pred)[0])
+    if passed is False and res.in_domain:
+        reasons.append(gate_reason(gate, float(gate.score_of(pred)[0]), model.meta))
     worst = max(max(spread["ppv_rel"]), max(spread["kbf_max_rel"]))
     if worst > max_uncertainty:
         reasons.append(f"ensemble uncertainty {100 * worst:.3g} % above the app's threshold "
                        f"{100 * max_uncertainty:.3g} %")
     return Estimate(res.to_dict(), band=band, band_note=note, spread=spread, reasons=reasons,
-                    notes=stale_model_notes(model.meta))
+                    notes=stale_model_notes(model.meta), gate_passed=passed)
+
+
+def gate_reason(gate, score: float, meta: dict) -> str:
+    """Why the accuracy gate sends a scenario to the full solver, in the app's words."""
+    what = ("calibrated interval" if "half-width" in gate.score else "ensemble spread")
+    test = ((meta.get("gate") or {}).get("test")) or {}
+    served = (f" (on the test split the surrogate answered {100 * test['answered_fraction']:.0f} % "
+              f"of the scenarios and the served answers' worst 95th percentile was "
+              f"{100 * test['worst_p95']:.1f} %)" if test else "")
+    if gate.threshold == -math.inf:
+        return ("the accuracy gate of this model answers no scenario from the surrogate: "
+                f"none met a median of {100 * gate.median:g} % and a 95th percentile of "
+                f"{100 * gate.p95:g} % relative error in every cell on its validation split")
+    return (f"the surrogate may miss its accuracy target here: its {what} reaches "
+            f"x/{np.exp(score):.3f}, wider than the accuracy gate's "
+            f"x/{np.exp(gate.threshold):.3f}, "
+            f"set so that answers meet a median of {100 * gate.median:g} % and a 95th "
+            f"percentile of {100 * gate.p95:g} % relative error in every cell{served}")
 
 
 def stale_model_notes(meta: dict) -> list[str]:

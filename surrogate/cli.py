@@ -215,11 +215,18 @@ def cmd_predict(args) -> int:
     scenario = Scenario(hump_from_args(args), speed_kmh / 3.6, tyre, vehicle=args.vehicle,
                         soil=args.soil, contact=args.contact)
     model = load_model(args.model if args.model is not None else args.soil)
-    result = model.predict([scenario])[0]
+    results, pred = model.predict_with_arrays([scenario])
+    result = results[0]
     if not result.in_domain:
         why = "; ".join(model.domain_report(scenario)) or "outside the domain of validity"
         print(f"surrogate predict: warning: {why}; use the full solver (highfi run) for this "
               "scenario", file=sys.stderr)
+    elif not model.answered(pred)[0]:   # outside the model's accuracy gate (surrogate gate)
+        print(f"surrogate predict: note: the {model.gate.score} "
+              f"{float(model.gate.score_of(pred)[0]):.3g} is above the accuracy gate's "
+              f"{model.gate.threshold:.3g}: here the surrogate may miss its accuracy target "
+              f"(median {100 * model.gate.median:g} %, p95 {100 * model.gate.p95:g} % per "
+              "cell); the full solver (highfi run) gives the reference", file=sys.stderr)
     doc = result.to_dict()
     if args.json:
         print(json.dumps(doc))
@@ -258,6 +265,13 @@ def cmd_calibrate(args) -> int:
     from surrogate.train import calibrate_dir
 
     calibrate_dir(args.model, args.data, args.level)
+    return 0
+
+
+def cmd_gate(args) -> int:
+    from surrogate.gate import gate_dir
+
+    gate_dir(args.model, args.data, median_pct=args.median_pct, p95_pct=args.p95_pct)
     return 0
 
 
@@ -370,6 +384,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--level", type=float, default=0.95,
                    help="probability that the interval holds the full solver's value (0.95)")
     p.set_defaults(func=cmd_calibrate)
+
+    p = sub.add_parser("gate", help="set the accuracy gate: which predictions the app "
+                       "answers from the surrogate (its calibrated interval narrow enough "
+                       "that, over the validation split, what is served meets the targets "
+                       "in every cell) and which from the full solver; scored on the test "
+                       "split (surrogate retrain does this itself)")
+    p.add_argument("--model", required=True,
+                   help="checkpoint directory or soil id (an ensemble per shape too)")
+    p.add_argument("--data", type=Path, required=True, help="its training set")
+    p.add_argument("--median-pct", type=float, default=1.5,
+                   help="target median relative error per cell, %% (1.5)")
+    p.add_argument("--p95-pct", type=float, default=5.0,
+                   help="target 95th-percentile relative error per cell, %% (5)")
+    p.set_defaults(func=cmd_gate)
 
     p = sub.add_parser("pool", help="one checkpoint of the members of several ensembles "
                        "trained on the same set and split (same features, widths and heads): "

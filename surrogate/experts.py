@@ -48,7 +48,7 @@ from surrogate.model import (
     staged_dir,
     versions,
 )
-from surrogate.predict import Prediction, SurrogateModel, input_arrays
+from surrogate.predict import Prediction, SurrogateModel, gate_of, input_arrays, without_gate
 
 KEY = EXPERTS_KEY
 BY = "shape"
@@ -114,6 +114,7 @@ class ExpertsModel(SurrogateModel):
         scales = {m.interval_scale for m in self.experts.values()}
         self.interval_scale = scales.pop() if len(scales) == 1 else None   # None: per shape
         self.ensemble, self.correction = first.ensemble, first.correction
+        self.gate = gate_of(meta, self.interval_level is not None)
 
     def __repr__(self) -> str:
         return (f"ExpertsModel(soil={self.soil!r}, members per shape="
@@ -122,7 +123,7 @@ class ExpertsModel(SurrogateModel):
 
     def network_alone(self) -> ExpertsModel:
         return ExpertsModel({s: m.network_alone() for s, m in self.experts.items()},
-                            self.meta, self.path)
+                            without_gate(self.meta), self.path)
 
     def log_members(self, shape_idx: np.ndarray, cont: np.ndarray) -> np.ndarray:
         raise InputError("an ensemble per shape has members per shape: use "

@@ -40,6 +40,9 @@ import torch
 from highfi.errors import InputError
 from highfi.scenario import Result, Scenario
 from surrogate import correct, domain
+from surrogate.gate import KEY as GATE_KEY
+from surrogate.gate import SCORES as GATE_SCORES
+from surrogate.gate import Gate
 from surrogate.model import (
     EXPERTS_KEY,
     Ensemble,
@@ -221,11 +224,21 @@ class SurrogateModel:
             # belong to another scale, so no interval rather than a wrong one
             self.interval_scale, self.interval_factor, self.interval_level = (
                 INTERVAL_SCALES[0], None, None)
+        # the accuracy gate (surrogate gate, surrogate.gate): which predictions to answer
+        self.gate: Gate | None = gate_of(meta, self.interval_factor is not None)
+
+    def answered(self, pred: Prediction) -> np.ndarray:
+        """(n,) True where the surrogate should answer: in its domain and, for a model
+        with an accuracy gate (``surrogate gate``), within it; elsewhere the full solver
+        should (:mod:`surrogate.gate`)."""
+        if self.gate is None:
+            return np.asarray(pred.in_domain)
+        return self.gate.answered(pred)
 
     def network_alone(self) -> SurrogateModel:
         """The same ensemble without the residual correction (and so without an interval
         calibrated on the correction's dispersion): what the network itself predicts."""
-        return SurrogateModel(self.ensemble, self.meta, self.path)
+        return SurrogateModel(self.ensemble, without_gate(self.meta), self.path)
 
     @property
     def features(self) -> str:
@@ -364,6 +377,22 @@ class SurrogateModel:
             why.append(f"ensemble spread {spread:.3g} above the threshold "
                        f"{self.spread_threshold:.3g}")
         return why
+
+
+def gate_of(meta: dict, has_interval: bool) -> Gate | None:
+    """The accuracy gate of a model's ``meta`` (None without one), or :class:`InputError`
+    for one it cannot apply (one on the calibrated interval of a model without one)."""
+    gate = Gate.from_meta(meta)
+    if gate is not None and gate.score == GATE_SCORES[0] and not has_interval:
+        raise InputError(f"meta.json: the gate compares the {GATE_SCORES[0]}, and this "
+                         "model has no calibrated interval")
+    return gate
+
+
+def without_gate(meta: dict) -> dict:
+    """``meta`` less its accuracy gate (set for the model's own predictions, it does not
+    hold for another prediction path such as the network without its correction)."""
+    return {k: v for k, v in meta.items() if k != GATE_KEY}
 
 
 def load_model(soil_or_path: str | Path) -> SurrogateModel:

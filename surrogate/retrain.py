@@ -11,7 +11,9 @@ command skips the finished stages and resumes the interrupted one:
                  kept if a Green's function of exactly this soil and spec is already stored
 3. ``dataset``   the training set in ``<work>/dataset`` (itself resumable shard by shard)
 4. ``train``     the ensemble in ``<work>/model`` (an interrupted training goes on from
-                 its last saved epoch: ``surrogate.train.training_state_path``)
+                 its last saved epoch: ``surrogate.train.training_state_path``), and its
+                 accuracy gate (``surrogate.gate``: which predictions the app answers
+                 from the surrogate, the rest from the full solver)
 5. ``evaluate``  test-split errors and baselines in ``<work>/evaluation``
 6. ``register``  copy model + evaluation to ``data/models/<soil id>/`` atomically (a
                  temporary directory renamed into place), where ``load_model(soil id)``
@@ -166,6 +168,7 @@ def stage_dataset(ctx: RetrainContext) -> dict:
 
 
 def stage_train(ctx: RetrainContext) -> dict:
+    from surrogate.gate import gate_dir
     from surrogate.train import TrainingStateMismatch, epoch_bar, train_dir
 
     bar = epoch_bar(ctx.config.max_epochs) if ctx.progress else None
@@ -184,9 +187,13 @@ def stage_train(ctx: RetrainContext) -> dict:
     finally:
         if bar is not None:
             bar.close()
+    # which predictions the app answers from the surrogate (surrogate.gate)
+    gate = gate_dir(ctx.model_dir, ctx.dataset_dir, echo=ctx.echo)
     meta = json.loads((ctx.model_dir / "meta.json").read_text())
     return {"model_dir": str(ctx.model_dir), "test": {k: meta["metrics"]["test"][k]
-                                                      for k in ("worst_median", "worst_p95")}}
+                                                      for k in ("worst_median", "worst_p95")},
+            "gate_answered_fraction": (gate.get("test") or gate["validation"])[
+                "answered_fraction"]}
 
 
 def stage_evaluate(ctx: RetrainContext) -> dict:

@@ -532,10 +532,13 @@ def held_out_meta(ens: Ensemble, meta: dict, shape_idx, cont, y, va, te, *,
     if given: :mod:`surrogate.correct`) on the validation rows ``va`` and the test rows
     ``te``: the spread threshold of ``in_domain`` (``spread_factor`` x the
     ``spread_quantile`` of the validation scenarios' largest spread), the calibrated
-    interval (validation) and the test metrics. Returns a copy of ``meta`` with them."""
+    interval (validation) and the test metrics. Returns a copy of ``meta`` with them, and
+    without an accuracy gate (``surrogate gate`` sets one again on the new figures)."""
     from surrogate.predict import INTERVAL_SCALES
 
     meta = copy.deepcopy(meta)
+    # an accuracy gate (surrogate gate) was set on the predictions these figures replace
+    meta.pop("gate", None)
     # the interval's scale: with a correction, the spread and the neighbours' dispersion
     scale = INTERVAL_SCALES[0] if correction is None else INTERVAL_SCALES[1]
     # the threshold only sets in_domain; values and spreads do not depend on it
