@@ -20,11 +20,9 @@ import numpy as np
 
 from surrogate import domain
 from surrogate.dataset import arrays, load_dataset
-from surrogate.evaluate import TARGET_MEDIAN, error_table, relative_error
+from surrogate.evaluate import TARGET_MEDIAN, TARGET_P95, error_table, relative_error
 from surrogate.predict import load_model
 from surrogate.train import split_labels
-
-TARGET_P95 = 0.05
 
 
 def scores(y: np.ndarray, pred: np.ndarray) -> str:

@@ -60,7 +60,8 @@ RUNS = {"l1": {}, "tail-0.5": _tail(0.5, 0.1), "tail-1": _tail(1.0, 0.1),
         "wd-1e-4": {"weight_decay": 1e-4}, "jitter-2": {"jitter": 0.02},
         "half-rows": {"train_fraction": 0.5}, "quarter-rows": {"train_fraction": 0.25},
         "wide": {"hidden": (256,) * 5}, "speed-amp": {"speed_power": 1.0},
-        "speed-amp-2": {"speed_power": 2.0}}
+        "speed-amp-2": {"speed_power": 2.0}, "maxout-2": {"maxout": 2},
+        "maxout-4": {"maxout": 4}}
 
 
 def jittered_epoch(train_epoch, s_tr: np.ndarray, c_tr: np.ndarray, sigma: float,
@@ -104,6 +105,55 @@ def speed_amplitude(x: np.ndarray, c: np.ndarray, power: float) -> np.ndarray:
     return x
 
 
+def maxout_ensemble(k: int):
+    """An :class:`surrogate.model.Ensemble` (with heads) whose heads' output layers have
+    ``k`` outputs per column, of which each column takes the largest: a maxout output
+    layer. An indicator is a peak over time, the largest of the peaks each axle's entry
+    and exit leave; where the largest passes from one event to another, the solver's
+    curves have cusps (docs/surrogate.md, "Session 28"), which the largest of ``k``
+    smooth functions represents and one smooth function does not."""
+    import math
+
+    import torch
+    from torch import nn
+
+    from surrogate.model import Ensemble
+
+    class MaxoutEnsemble(Ensemble):
+        def __init__(self, config) -> None:
+            super().__init__(config)
+            if not self.head_weights:
+                raise ValueError("maxout runs need heads (heads='component')")
+            m, g, a, b = self.head_weights[-1].shape
+            w = torch.empty(m, g, a, b * k)
+            for i in range(m):
+                for h in range(g):
+                    nn.init.kaiming_uniform_(w[i, h].T, a=math.sqrt(5))
+            self.head_weights[-1] = nn.Parameter(w)
+            self.head_biases[-1] = nn.Parameter(
+                torch.empty(m, g, 1, b * k).uniform_(-1 / math.sqrt(a), 1 / math.sqrt(a)))
+
+        def forward(self, x):
+            h = self.scale_inputs(x)
+            if h.dim() == 2:
+                h = h.unsqueeze(0).expand(self.config.n_members, -1, -1)
+            for w, b in zip(self.weights, self.biases, strict=True):
+                h = self.act(torch.baddbmm(b, h, w))
+            m, n, width = h.shape
+            g = self.head_weights[0].shape[1]
+            h = h.unsqueeze(1).expand(m, g, n, width).reshape(m * g, n, width)
+            last = len(self.head_weights) - 1
+            for i, (w, b) in enumerate(zip(self.head_weights, self.head_biases, strict=True)):
+                h = torch.baddbmm(b.reshape(m * g, *b.shape[-2:]), h,
+                                  w.reshape(m * g, *w.shape[-2:]))
+                if i < last:
+                    h = self.act(h)
+            h = h.view(m * g, n, -1, k).amax(-1)
+            return h.view(m, g, n, -1).permute(0, 2, 1, 3).reshape(m, n, -1)[..., self.order]
+
+    return MaxoutEnsemble
+
+
 __doc__ += "".join(f"    {k}: {v or 'none (the registered recipe)'}\n" for k, v in RUNS.items())
 
 
@@ -137,6 +187,7 @@ def main() -> None:
         drop = changes.pop("drop_wheel_hop", False)
         power = changes.pop("speed_power", 0.0)
         jitter = changes.pop("jitter", 0.0)
+        maxout = changes.pop("maxout", 0)
         fraction = changes.pop("train_fraction", 1.0)
         if fraction < 1:   # every k-th training row, for k times the epochs (equal steps)
             changes |= {"max_epochs": round(args.epochs / fraction),
@@ -149,14 +200,16 @@ def main() -> None:
         if power:
             x = speed_amplitude(x, c, power)
         t0 = time.perf_counter()
-        saved = train_module._train_epoch
+        saved, saved_ensemble = train_module._train_epoch, train_module.Ensemble
         if jitter:
             train_module._train_epoch = jittered_epoch(saved, s[rows], c[rows], jitter,
                                                        cfg.features, 0)
+        if maxout:
+            train_module.Ensemble = maxout_ensemble(maxout)
         try:
             ens, _ = fit(x[rows], logy[rows], x[va], logy[va], cfg)
         finally:
-            train_module._train_epoch = saved
+            train_module._train_epoch, train_module.Ensemble = saved, saved_ensemble
         res = {"changes": RUNS[name], "n_train": int(len(rows)),
                "seconds": time.perf_counter() - t0,
                "train": member_scores(ens, x, y, rows[::2]),

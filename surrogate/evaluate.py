@@ -8,7 +8,10 @@ scaled features and ln outputs) and writes:
 
     errors.csv            model, indicator, component, distance_m, median_rel_err, p95_rel_err
     errors.json           the same plus a summary per model (worst median and p95, the
-                          interval's coverage) and the limit-distance table
+                          interval's coverage), the limit-distance table and, for a
+                          model with an accuracy gate (``surrogate gate``), what is served
+                          through it ("served": the gate's answers, the rest from the full
+                          solver; null without a gate)
     limits.csv            model, limit, verdict agreement, limit-distance error (m)
     error_by_input.csv    model, input, bin, median and p95 relative error of the scenarios in
                           it (every indicator, component and distance pooled): where in
@@ -44,12 +47,11 @@ from highfi.errors import InputError
 from highfi.indicators import din4150_2_limits, din4150_3_guideline_ppv_mm_s, limit_distance
 from surrogate import domain
 from surrogate.dataset import arrays, dataset_hash, load_dataset
-from surrogate.metrics import interval_summary, relative_error
+from surrogate.gate import served_figures
+from surrogate.metrics import TARGET_MEDIAN, TARGET_P95, interval_summary, relative_error
 from surrogate.predict import load_model
 from surrogate.train import split_labels
 
-TARGET_MEDIAN = 0.015
-TARGET_P95 = 0.05
 N_D = len(domain.DISTANCES)
 N_C = len(domain.OUT_COMPONENTS)
 
@@ -269,6 +271,14 @@ def evaluate(model_dir, data_dir, out_dir, *, baselines=("knn", "gp"),
                          "overall_median": float(np.median(err)),
                          "meets_target": bool(worst_med <= TARGET_MEDIAN
                                               and worst_p95 <= TARGET_P95)}
+    served = None
+    if model.gate is not None:   # what the app serves: the gate's answers, the rest full solver
+        # scored against the design's targets, whatever targets the gate was set for
+        g = model.gate
+        served = served_figures(relative_error(y[te], mlp.value_m_s), model.answered(mlp))
+        served = {"gate": {"score": g.score, "threshold": g.threshold,
+                           "targets": {"median": g.median, "p95": g.p95}},
+                  **served, "meets_target": served["cells_at_both_targets"] == domain.N_OUTPUTS}
     summary["mlp"]["interval"] = {"level": model.interval_level} | (
         interval_summary(y[te], mlp.value_m_s, mlp.half_width_ln)
         or {"coverage": None, "worst_coverage": None, "median_factor": None})
@@ -285,7 +295,8 @@ def evaluate(model_dir, data_dir, out_dir, *, baselines=("knn", "gp"),
             w.writerows(table)
     doc = {"n_train": int(len(tr)), "n_test": int(len(te)), "soil": model.soil,
            "targets": {"median": TARGET_MEDIAN, "p95": TARGET_P95},
-           "summary": summary, "rows": rows, "limits": limits, "by_input": by_input,
+           "summary": summary, "served": served, "rows": rows, "limits": limits,
+           "by_input": by_input,
            "limit_tolerance_m": LIMIT_TOLERANCE_M}
     (out / "errors.json").write_text(json.dumps(doc, indent=1) + "\n")
     if plots:
@@ -301,6 +312,14 @@ def evaluate(model_dir, data_dir, out_dir, *, baselines=("knn", "gp"),
                  f"{100 * s['worst_p95']:6.2f} %, overall median "
                  f"{100 * s['overall_median']:6.2f} %  (target {100 * TARGET_MEDIAN:g} % / "
                  f"{100 * TARGET_P95:g} %: {'met' if s['meets_target'] else 'NOT met'})")
+        if served is not None:
+            own = served["answered_worst_p95"]
+            echo(f"  served through the accuracy gate (surrogate gate): the mlp answers "
+                 f"{100 * served['answered_fraction']:.1f} %, the full solver the rest; worst "
+                 f"median {100 * served['worst_median']:.2f} %, worst p95 "
+                 f"{100 * served['worst_p95']:.2f} % (target "
+                 f"{'met' if served['meets_target'] else 'NOT met'}; the mlp's own answers: "
+                 f"worst p95 {'-' if own is None else f'{100 * own:.2f} %'})")
         iv = summary["mlp"]["interval"]
         if iv["level"] is None:
             echo("   the checkpoint has no calibrated interval (surrogate calibrate adds one)")

@@ -34,13 +34,12 @@ import numpy as np
 
 from highfi.errors import InputError, check_range
 from surrogate import domain
+from surrogate.metrics import TARGET_MEDIAN, TARGET_P95
 
 KEY = "gate"
 #: what a gate's threshold compares: the largest calibrated ln half-width (a checkpoint
 #: with an interval), or the largest ensemble spread (std of ln over the members)
 SCORES = ("largest calibrated ln half-width", "largest spread")
-TARGET_MEDIAN = 0.015   # DESIGN.md section 7: median relative error per cell
-TARGET_P95 = 0.05       # and its 95th percentile
 
 
 @dataclass(frozen=True)

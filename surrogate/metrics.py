@@ -6,6 +6,11 @@ import numpy as np
 
 from surrogate import domain
 
+#: The accuracy target (DESIGN.md section 7), per cell (indicator, component, distance):
+#: median and 95th percentile of the relative error over unseen scenarios
+TARGET_MEDIAN = 0.015
+TARGET_P95 = 0.05
+
 
 def relative_error(y_true: np.ndarray, y_pred: np.ndarray) -> np.ndarray:
     """|pred / true - 1| elementwise, for indicators in linear units (m/s)."""

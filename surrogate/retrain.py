@@ -200,7 +200,7 @@ def stage_evaluate(ctx: RetrainContext) -> dict:
     from surrogate.evaluate import evaluate
 
     doc = evaluate(ctx.model_dir, ctx.dataset_dir, ctx.evaluation_dir, echo=ctx.echo)
-    return {"summary": doc["summary"]}
+    return {"summary": doc["summary"], "served": doc["served"]}
 
 
 def stage_register(ctx: RetrainContext) -> dict:

@@ -18,6 +18,7 @@ from highfi.errors import InputError
 from surrogate import load_model
 from surrogate.cli import main
 from surrogate.dataset import arrays, generate, load_dataset, scenarios_from_arrays
+from surrogate.evaluate import evaluate
 from surrogate.gate import (
     SCORES,
     Gate,
@@ -149,6 +150,16 @@ def test_gate_dir_records_what_the_model_serves(toy, tmp_path, capsys):
         if name == "validation":   # set there: both targets met in every cell
             assert doc[name]["cells_at_both_targets"] == y.shape[1]
             assert 0 < doc[name]["answered_fraction"] < 1
+        test_doc = doc[name]   # (the test split's, after the loop)
+    # surrogate evaluate reports what is served through the gate, on the test split
+    ev = evaluate(out, data, tmp_path / "eval", baselines=("knn",), plots=False, echo=None)
+    sv = ev["served"]
+    assert sv["gate"] == {"score": gate.score, "threshold": gate.threshold,
+                          "targets": {"median": 0.2, "p95": 0.4}}
+    for k in ("answered_fraction", "worst_median", "worst_p95", "overall_median"):
+        assert sv[k] == pytest.approx(test_doc[k])
+    # against the design's targets (1.5 % / 5 %), not the gate's
+    assert sv["meets_target"] == (sv["worst_median"] <= 0.015 and sv["worst_p95"] <= 0.05)
     # the network alone predicts otherwise: the gate does not carry over
     assert model.network_alone().gate is None
     # held-out figures computed again (here: another interval level) drop the gate
