@@ -146,8 +146,8 @@ def sidebar(soils: list[core.SoilInfo]) -> dict:
                          "held-out scenarios, the answers kept a median of 1.5 % and a 95th "
                          "percentile of 5 % relative error in every cell; the full solver "
                          "answers the rest (about a quarter of the scenarios for "
-                         "ducarne2017, 0.3-1 s each). Off: the surrogate answers everything "
-                         "in its domain.")
+                         "ducarne2017, about 0.2-0.5 s each). Off: the surrogate answers "
+                         "everything in its domain.")
     ss = st.session_state
     return {k: ss[k] for k in (*core.DEFAULT_INPUTS, "building_type", "frequency_hz", "area",
                                "period", "distance_m", "max_uncertainty_pct",

@@ -18,8 +18,9 @@ is the reference itself) otherwise. The gate is that rule, set from the validati
   the 184 cells (:func:`gate_threshold`). Answering fewer scenarios only lowers every
   cell's quantiles, so the largest such threshold is found by bisection.
 
-``meta["gate"]`` records the rule, the targets and the validation and test figures (the
-test split is scored, never used to set it). :func:`answered` applies it to a
+``meta["gate"]`` records the rule, the targets, the validation and test figures (the
+test split is scored, never used to set it) and what set it (command, training-set hash,
+versions, time). :func:`answered` applies it to a
 :class:`surrogate.predict.Prediction`.
 """
 
@@ -28,6 +29,7 @@ from __future__ import annotations
 import copy
 import math
 from dataclasses import dataclass
+from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
@@ -186,7 +188,7 @@ def gate_dir(model_dir: str | Path, data: str | Path, *, median_pct: float = 100
     ``model_dir`` from the validation split of its training set ``data``, score it on the
     test split, and rewrite its ``meta.json`` in place (atomically). Returns the gate."""
     from surrogate.dataset import dataset_hash, load_dataset, write_json
-    from surrogate.model import META_FILE
+    from surrogate.model import META_FILE, versions
     from surrogate.predict import load_model
 
     check_range("median target", median_pct, 0.0, 100.0, "%", lo_open=True)
@@ -198,6 +200,9 @@ def gate_dir(model_dir: str | Path, data: str | Path, *, median_pct: float = 100
                          f"{str(model_dir)!r} (dataset hash differs); set the gate on the "
                          "set the model was trained on")
     doc = gate_meta(model, df, median=median_pct / 100, p95=p95_pct / 100)
+    doc |= {"made_by": "surrogate gate", "dataset_hash": model.meta["dataset"]["hash"],
+            "versions": versions(), "created_utc": datetime.now(UTC).isoformat(
+                timespec="seconds")}
     meta = copy.deepcopy(model.meta)
     meta[KEY] = doc
     path = Path(model.path) / META_FILE

@@ -137,6 +137,8 @@ def test_gate_dir_records_what_the_model_serves(toy, tmp_path, capsys):
     doc = json.loads((out / "meta.json").read_text())["gate"]
     assert gate.score == SCORES[0] and gate.threshold == doc["threshold"]
     assert (gate.median, gate.p95) == (0.2, 0.4)
+    assert doc["made_by"] == "surrogate gate" and "torch" in doc["versions"]
+    assert doc["dataset_hash"] == model.meta["dataset"]["hash"]
     s, c, y = arrays(df)
     lab = split_labels(df, model.meta["split"])
     for k, name in ((1, "validation"), (2, "test")):
