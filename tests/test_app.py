@@ -307,6 +307,35 @@ def test_corrupt_model_explained_full_solver_still_available(demo_dir, tmp_path,
     assert not at.error and not at.exception
 
 
+@pytest.mark.parametrize("factor", [0.9, 1.1])
+def test_the_accuracy_gate_decides_who_answers(demo_dir, tmp_path, monkeypatch, factor):
+    """A model's accuracy gate (surrogate gate) below the default scenario's score sends it
+    to the full solver, with the reason; the app's setting switches the gate off; a gate
+    above the score lets the surrogate answer and says so."""
+    from planner import core
+    from surrogate import domain, load_model
+    from surrogate.gate import Gate, score_name
+
+    root = _copy_data(demo_dir, tmp_path, model=True)
+    mdir = root / "models" / "ducarne2017"
+    pred = load_model(mdir).predict_arrays(*domain.scenario_inputs(
+        [core.build_scenario(dict(core.DEFAULT_INPUTS))]))
+    name = score_name(pred)
+    score = float(Gate(name, 0.0).score_of(pred)[0])
+    meta = json.loads((mdir / "meta.json").read_text(encoding="utf-8"))
+    meta["gate"] = {"score": name, "threshold": factor * score}
+    (mdir / "meta.json").write_text(json.dumps(meta), encoding="utf-8")
+    monkeypatch.setenv("HUMPVIB_DATA_DIR", str(root))
+    at = run_app()
+    if factor < 1:
+        assert doc(at)["source"] == "highfi-green"
+        assert "may miss its accuracy target" in texts(at.warning)
+        at = run_app(accuracy_gate=False)   # Advanced: the gate off
+    assert doc(at)["source"] == "surrogate"
+    assert ("within its accuracy gate" in texts(at.success)) == (factor > 1)
+    assert not at.error and not at.exception
+
+
 def test_soil_without_green_functions_gets_the_retrain_command(data):
     at = run_app()
     assert "example-site" in at.selectbox(key="soil").options[1]
