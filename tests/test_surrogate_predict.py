@@ -418,6 +418,10 @@ def test_retrain_stages_resume_and_register(tmp_path, monkeypatch):
     assert not state.exists()
     s = Scenario.from_dict(SEED_CASE | {"soil": "example-site"})
     assert m.predict([s])[0].source == "surrogate"
+    # the training stage set the accuracy gate, on the registered model's own predictions
+    assert m.gate is not None and m.meta["gate"]["made_by"] == "surrogate gate"
+    assert m.meta["gate"]["dataset_hash"] == m.meta["dataset"]["hash"]
+    assert any("the surrogate answers" in s for s in log), log
     assert {"meta.json", "soil.toml", "evaluation"} <= {p.name for p in target.iterdir()}
     assert not [p for p in target.parent.iterdir() if p.name.startswith(".")]
 
