@@ -27,12 +27,12 @@ from surrogate.correct import (
     correct_dir,
     residual_table,
 )
-from surrogate.dataset import arrays, generate, load_dataset
+from surrogate.dataset import arrays, generate
 from surrogate.metrics import relative_error
-from surrogate.model import load_checkpoint, save_checkpoint
+from surrogate.model import load_checkpoint
 from surrogate.predict import SurrogateModel
 from surrogate.toy import ToyRunner
-from surrogate.train import TrainConfig, calibrate_dir, split_labels, train
+from surrogate.train import TrainConfig, calibrate_dir, split_labels
 
 torch.set_num_threads(1)
 
@@ -136,14 +136,9 @@ def test_residuals_are_quantized_in_steps_and_clipped():
             CorrectionConfig(**bad)
 
 
-@pytest.fixture(scope="module")
-def toy(tmp_path_factory):
-    root = tmp_path_factory.mktemp("correct")
-    data = root / "data"
-    generate(data, n=400, seed=0, runner=ToyRunner(), progress=False, jobs=1)
-    df = load_dataset(data)
-    model, meta = train(df, TINY)
-    return data, df, save_checkpoint(model.ensemble, root / "plain", meta)
+@pytest.fixture
+def toy(toy_checkpoint):   # tests/conftest.py: (data, table, checkpoint), read only
+    return toy_checkpoint
 
 
 def test_the_corrected_prediction(toy, tmp_path):

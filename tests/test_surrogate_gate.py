@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import shutil
 
 import numpy as np
 import pytest
@@ -17,7 +18,7 @@ import torch
 from highfi.errors import InputError
 from surrogate import load_model
 from surrogate.cli import main
-from surrogate.dataset import arrays, generate, load_dataset, scenarios_from_arrays
+from surrogate.dataset import arrays, generate, scenarios_from_arrays
 from surrogate.evaluate import evaluate
 from surrogate.gate import (
     SCORES,
@@ -28,13 +29,10 @@ from surrogate.gate import (
     served_figures,
 )
 from surrogate.metrics import relative_error
-from surrogate.model import save_checkpoint
 from surrogate.toy import ToyRunner
-from surrogate.train import TrainConfig, calibrate_dir, split_labels, train
+from surrogate.train import calibrate_dir, split_labels
 
 torch.set_num_threads(1)
-
-TINY = TrainConfig(hidden=(16, 16), n_members=2, max_epochs=30, patience=30, batch_size=32)
 
 
 def _meets(err, answered, median, p95):
@@ -112,22 +110,20 @@ def test_gate_from_meta():
             Gate.from_meta({"gate": bad})
 
 
-@pytest.fixture(scope="module")
-def toy(tmp_path_factory):
-    root = tmp_path_factory.mktemp("gate")
-    data = root / "data"
-    generate(data, n=300, seed=0, runner=ToyRunner(), progress=False, jobs=1)
-    df = load_dataset(data)
-    model, meta = train(df, TINY)
-    return data, df, save_checkpoint(model.ensemble, root / "plain", meta)
+@pytest.fixture
+def toy(toy_checkpoint):   # tests/conftest.py: (data, table, checkpoint), read only
+    return toy_checkpoint
+
+
+def _copy(checkpoint, dst):
+    """A copy of a checkpoint directory to write into."""
+    shutil.copytree(checkpoint, dst)
+    return dst
 
 
 def test_gate_dir_records_what_the_model_serves(toy, tmp_path, capsys):
     data, df, plain = toy
-    out = tmp_path / "m"
-    out.mkdir()
-    for p in plain.iterdir():
-        (out / p.name).write_bytes(p.read_bytes())
+    out = _copy(plain, tmp_path / "m")
     # a loose target, so that the toy's network has something to answer and something not
     assert main(["gate", "--model", str(out), "--data", str(data), "--median-pct", "20",
                  "--p95-pct", "40"]) == 0
@@ -179,10 +175,7 @@ def test_gate_refusals(toy, tmp_path):
     with pytest.raises(InputError, match="dataset hash differs"):
         gate_dir(plain, other, echo=None)
     # a gate on the interval of a model that has none is refused on loading
-    bad = tmp_path / "bad"
-    bad.mkdir()
-    for p in plain.iterdir():
-        (bad / p.name).write_bytes(p.read_bytes())
+    bad = _copy(plain, tmp_path / "bad")
     meta = json.loads((bad / "meta.json").read_text())
     meta["interval"] = {"level": 0.95, "factor": None}
     meta["gate"] = {"score": SCORES[0], "threshold": 0.1}
@@ -195,10 +188,7 @@ def test_the_app_and_the_cli_where_the_gate_says_no(toy, tmp_path, capsys):
     from planner import core
 
     data, df, plain = toy
-    out = tmp_path / "g"
-    out.mkdir()
-    for p in plain.iterdir():
-        (out / p.name).write_bytes(p.read_bytes())
+    out = _copy(plain, tmp_path / "g")
     gate_dir(out, data, median_pct=20, p95_pct=40, echo=None)
     model = load_model(out)
     s, c, _ = arrays(df)
