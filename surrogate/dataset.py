@@ -475,6 +475,35 @@ def _same_dataset(a: dict, b: dict) -> list[str]:
     return sorted(k for k in set(a) | set(b) if k not in skip and a.get(k) != b.get(k))
 
 
+#: How far a design computed again may be from the stored one and still be the same
+#: design (relative, per input). The same command draws the same Sobol points everywhere,
+#: but numpy's exp has SIMD variants that round differently: the shipped ducarne2017 set,
+#: made on a host with AVX-512, differs from its design computed on an AVX2 host by one
+#: ulp in 36,720 of its 212,992 rows (docs/surrogate.md, "Session 29"). A few ulp (2.2e-16
+#: each) are that; a different design differs by far more.
+DESIGN_RTOL = 1e-14
+
+
+def _stored_design_agrees(out: Path, shape_idx: np.ndarray, cont: np.ndarray,
+                          upto: int | None = None) -> bool:
+    """The finished scenarios stored in ``out`` (those with an index below ``upto``, if
+    given) are those of the design (``shape_idx``, ``cont``) at the same indices: the same
+    shapes, inputs within :data:`DESIGN_RTOL`. False when none is stored."""
+    try:
+        df = load_dataset(out)
+    except InputError:
+        return False
+    idx = df["scenario_index"].to_numpy()
+    if upto is not None:
+        keep = idx < upto
+        df, idx = df[keep], idx[keep]
+    if not len(idx) or idx.max() >= len(shape_idx):
+        return False
+    s_old, c_old, _ = arrays(df)
+    return bool(np.array_equal(s_old, shape_idx[idx])
+                and np.allclose(c_old, cont[idx], rtol=DESIGN_RTOL, atol=0.0))
+
+
 def _design_sha256(shape_idx: np.ndarray, cont: np.ndarray) -> str:
     return hashlib.sha256(np.ascontiguousarray(shape_idx, dtype="<i8").tobytes()
                           + np.ascontiguousarray(cont, dtype="<f8").tobytes()).hexdigest()
@@ -490,18 +519,32 @@ def _differences_but_size(old: dict, new: dict, also: tuple[str, ...] = ()) -> s
                    if k not in ("n", "design_sha256") and od.get(k) != nd.get(k)}
 
 
-def _is_extension(old: dict, new: dict, shape_idx: np.ndarray, cont: np.ndarray) -> bool:
+def _is_extension(old: dict, new: dict, shape_idx: np.ndarray, cont: np.ndarray,
+                  out: Path | None = None) -> bool:
     """``new`` is ``old`` with more scenarios of the same Sobol sequence: everything but
     the design size is equal, and the first ``old`` n scenarios of the new design are
     exactly the old design (a scrambled Sobol sequence is a prefix of its longer runs; a
-    Latin hypercube is not)."""
+    Latin hypercube is not), or, computed on another host, agree with the scenarios stored
+    in ``out`` to :data:`DESIGN_RTOL`."""
     if _differences_but_size(old, new):
         return False
     od, nd = old.get("design", {}), new["design"]
     n_old = od.get("n")
     if nd["method"] != "sobol" or not isinstance(n_old, int) or not 0 < n_old < nd["n"]:
         return False
-    return _design_sha256(shape_idx[:n_old], cont[:n_old]) == od.get("design_sha256")
+    return (_design_sha256(shape_idx[:n_old], cont[:n_old]) == od.get("design_sha256")
+            or (out is not None and _stored_design_agrees(out, shape_idx, cont, n_old)))
+
+
+def _is_same_design_elsewhere(old: dict, new: dict, shape_idx: np.ndarray,
+                              cont: np.ndarray, out: Path) -> bool:
+    """``new`` is ``old``'s design computed again on another host: everything but the
+    design's hash is equal, and the scenarios stored in ``out`` agree with it to
+    :data:`DESIGN_RTOL` (the hash is of the exact bits, :data:`DESIGN_RTOL` says why they
+    can differ)."""
+    od, nd = old.get("design", {}), new["design"]
+    return (not _differences_but_size(old, new) and od.get("n") == nd["n"]
+            and _stored_design_agrees(out, shape_idx, cont))
 
 
 # ------------------------------------------------------------------------ generate
@@ -590,8 +633,14 @@ def generate(
             earlier = sorted({*earlier, str(made_by)})
             old = old | {"code_version": manifest["code_version"]}
         diff = _same_dataset(old, manifest)
-        if diff and _is_extension(old, manifest, shape_idx, cont):
+        if diff and _is_extension(old, manifest, shape_idx, cont, out):
             diff = []  # a larger n of the same Sobol design: its shards are kept
+        elif diff and _is_same_design_elsewhere(old, manifest, shape_idx, cont, out):
+            # the same design, its last bits rounded by another host's exp: the set keeps
+            # the hash of the design it was begun with (its stored inputs are kept as they
+            # are; the scenarios still to run get this host's, within DESIGN_RTOL)
+            diff = []
+            manifest["design"]["design_sha256"] = old["design"]["design_sha256"]
         if diff:
             raise InputError(f"dataset {str(out)!r} holds a different dataset (differs in: "
                              f"{', '.join(diff)}); resume only with the same parameters, or "
@@ -869,7 +918,8 @@ def _reusable_rows(src: Path, out: Path, manifest: dict, shape_idx, cont, runner
     idx_ok = idx < len(shape_idx)
     df, idx = df[idx_ok], idx[idx_ok]
     s_old, c_old, y_old = arrays(df)
-    if not (np.array_equal(s_old, shape_idx[idx]) and np.array_equal(c_old, cont[idx])):
+    if not (np.array_equal(s_old, shape_idx[idx])
+            and np.allclose(c_old, cont[idx], rtol=DESIGN_RTOL, atol=0.0)):
         raise InputError(f"reuse = {str(src)!r}: its scenarios are not those of this design "
                          "at the same indices")
     mask = np.asarray(changed(s_old, c_old), dtype=bool)

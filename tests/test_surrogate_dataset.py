@@ -165,6 +165,61 @@ def test_a_larger_n_continues_a_sobol_set_and_equals_a_fresh_one(tmp_path):
         generate(tmp_path / "lhs", n=8, method="lhs", **kw)
 
 
+def _other_host(monkeypatch, rel: float):
+    """design_array as another host computes it: every third row's inputs off by ``rel``
+    (one ulp is what numpy's exp rounds differently with AVX-512 and AVX2)."""
+    import surrogate.dataset as ds
+
+    real = ds.design_array
+
+    def moved(*a, **k):
+        s, c = real(*a, **k)
+        c = c.copy()
+        c[::3] *= 1 + rel
+        return s, c
+
+    monkeypatch.setattr(ds, "design_array", moved)
+
+
+def test_a_set_begun_on_another_host_resumes_and_grows(tmp_path, monkeypatch):
+    """The design computed again on a host whose exp rounds the last bit otherwise is the
+    same design: a set begun elsewhere is resumed (its finished shards kept, its manifest's
+    design hash that of the design it was begun with) and grown; a design that differs by
+    more than DESIGN_RTOL is still refused."""
+    calls = []
+
+    class CountingRunner(ToyRunner):
+        def __call__(self, scenario):
+            calls.append(scenario)
+            return super().__call__(scenario)
+
+    kw = dict(runner=CountingRunner(), progress=False, shard_size=5, seed=3)
+    out = generate(tmp_path / "set", n=12, **kw)
+    (out / shard_name(1)).unlink()                 # rows 5-9 lost: a kill, say
+    before = json.loads((out / MANIFEST).read_text())
+    kept = load_dataset(out)
+    with monkeypatch.context() as mp:
+        _other_host(mp, 2.2e-16)
+        calls.clear()
+        generate(out, n=12, **kw)
+        assert len(calls) == 5                      # only the lost shard is run
+        after = json.loads((out / MANIFEST).read_text())
+        assert after["design"] == before["design"]
+        resumed = load_dataset(out)
+        pd.testing.assert_frame_equal(resumed.iloc[:5], kept.iloc[:5])
+        fresh = load_dataset(generate(tmp_path / "fresh", n=12, **kw))
+        pd.testing.assert_frame_equal(resumed, fresh, rtol=1e-13, check_exact=False)
+        calls.clear()
+        generate(out, n=23, **kw)                   # grown on the other host
+        assert len(calls) == 23 - 10
+    with monkeypatch.context() as mp:               # more than DESIGN_RTOL: another design
+        _other_host(mp, 1e-9)
+        with pytest.raises(InputError, match="different dataset.*design"):
+            generate(out, n=23, **kw)
+        with pytest.raises(InputError, match="different dataset.*design"):
+            generate(out, n=30, **kw)
+
+
 def test_progress_callback_counts_scenarios(tmp_path):
     calls = []
     generate(tmp_path, n=10, runner=ToyRunner(), shard_size=4,
