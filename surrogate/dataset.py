@@ -25,6 +25,10 @@ on a ``distributed.Client``).
 A larger ``n`` with the same seed continues a Sobol set: the first scenarios of a longer
 Sobol design are the shorter design, so the finished shards are kept and only the new
 scenarios are run (the result equals a set generated at the larger ``n`` from the start).
+"Bit for bit" holds on one host: on another the design may come out a few ulp off
+(numpy's exp rounds the last bit otherwise on another CPU), and a set begun elsewhere is
+the same design when its stored scenarios agree with it to :data:`DESIGN_RTOL`; it is
+then resumed or grown, its manifest's design hash that of the host it was begun on.
 
 Packs: a 50-row shard is largely Parquet footer (one column chunk per output: 17-40 KB
 of metadata next to 37-76 KB of numbers), so when a run of ``pack_shards`` consecutive
@@ -478,9 +482,9 @@ def _same_dataset(a: dict, b: dict) -> list[str]:
 #: How far a design computed again may be from the stored one and still be the same
 #: design (relative, per input). The same command draws the same Sobol points everywhere,
 #: but numpy's exp has SIMD variants that round differently: the shipped ducarne2017 set,
-#: made on a host with AVX-512, differs from its design computed on an AVX2 host by one
-#: ulp in 36,720 of its 212,992 rows (docs/surrogate.md, "Session 29"). A few ulp (2.2e-16
-#: each) are that; a different design differs by far more.
+#: made on other hosts (most likely with AVX-512), differs from its design computed on an
+#: AVX2 host by one ulp in 36,720 of its 212,992 rows (docs/surrogate.md, "Session 29").
+#: A few ulp (2.2e-16 each) are that; a different design differs by far more.
 DESIGN_RTOL = 1e-14
 
 
