@@ -20,8 +20,10 @@ is the reference itself) otherwise. The gate is that rule, set from the validati
 
 ``meta["gate"]`` records the rule, the targets, the validation and test figures (the
 test split is scored, never used to set it) and what set it (command, training-set hash,
-versions, time). :func:`answered` applies it to a
-:class:`surrogate.predict.Prediction`.
+versions, time). :meth:`Gate.answered` applies it to a
+:class:`surrogate.predict.Prediction`. A threshold that would answer every validation
+scenario is recorded as their largest score (what lies beyond was not checked), one that
+would answer none as null.
 """
 
 from __future__ import annotations
@@ -73,9 +75,13 @@ class Gate:
             raise InputError(f"meta.json: {KEY} threshold = {t!r}: give a number or null "
                              "(null: nothing is answered)")
         targets = doc.get("targets") or {}
-        return cls(score, -math.inf if t is None else float(t),
-                   float(targets.get("median", TARGET_MEDIAN)),
-                   float(targets.get("p95", TARGET_P95)))
+        if not isinstance(targets, dict):
+            raise InputError(f"meta.json: {KEY} targets must be an object, not "
+                             f"{type(targets).__name__}")
+        median, p95 = (check_range(f"meta.json: {KEY} target {k}", targets.get(k, d), 0.0,
+                                   1.0, "(-)", lo_open=True)
+                       for k, d in (("median", TARGET_MEDIAN), ("p95", TARGET_P95)))
+        return cls(score, -math.inf if t is None else float(t), median, p95)
 
     def score_of(self, pred) -> np.ndarray:
         """Each prediction's score (n,) for this gate."""
@@ -170,8 +176,11 @@ def gate_meta(model, df, *, median: float = TARGET_MEDIAN, p95: float = TARGET_P
     errs = {name: relative_error(y[rows[name]], preds[name].value_m_s) for name in rows}
     name = score_name(preds["validation"])
     probe = Gate(name, math.inf, median, p95)
-    t = gate_threshold(errs["validation"], probe.score_of(preds["validation"]),
-                       preds["validation"].in_domain, median=median, p95=p95)
+    score = probe.score_of(preds["validation"])
+    ok = np.asarray(preds["validation"].in_domain)
+    t = gate_threshold(errs["validation"], score, ok, median=median, p95=p95)
+    if t == math.inf:   # every validation scenario: up to the largest score checked
+        t = float(score[ok].max()) if ok.any() else -math.inf
     gate = Gate(name, t, median, p95)
     doc = {"score": name, "threshold": None if t == -math.inf else t,
            "targets": {"median": median, "p95": p95}}

@@ -24,6 +24,7 @@ from surrogate.gate import (
     SCORES,
     Gate,
     gate_dir,
+    gate_meta,
     gate_threshold,
     served,
     served_figures,
@@ -105,7 +106,11 @@ def test_gate_from_meta():
                        ({"score": "largest error", "threshold": 0.1}, "score = 'largest error'"),
                        ({"score": SCORES[0], "threshold": "0.1"}, "threshold = '0.1'"),
                        ({"score": SCORES[0], "threshold": float("nan")}, "threshold = nan"),
-                       ({"score": SCORES[0], "threshold": True}, "threshold = True")):
+                       ({"score": SCORES[0], "threshold": True}, "threshold = True"),
+                       ({"score": SCORES[0], "threshold": 0.1, "targets": [0.1]},
+                        "targets must be an object"),
+                       ({"score": SCORES[0], "threshold": 0.1, "targets": {"p95": 5}},
+                        r"target p95 = 5 \(-\) is out of range")):
         with pytest.raises(InputError, match=match):
             Gate.from_meta({"gate": bad})
 
@@ -158,6 +163,14 @@ def test_gate_dir_records_what_the_model_serves(toy, tmp_path, capsys):
         assert sv[k] == pytest.approx(test_doc[k])
     # against the design's targets (1.5 % / 5 %), not the gate's
     assert sv["meets_target"] == (sv["worst_median"] <= 0.015 and sv["worst_p95"] <= 0.05)
+    # targets every scenario meets: the gate answers up to the largest validation score
+    doc_all = gate_meta(model, df, median=1e9, p95=1e9)
+    va = np.flatnonzero(lab == 1)
+    p_va = model.predict_arrays(s[va], c[va])
+    assert doc_all["threshold"] == pytest.approx(
+        float(p_va.half_width_ln[p_va.in_domain].max(axis=1).max()))
+    assert doc_all["validation"]["answered_fraction"] == pytest.approx(p_va.in_domain.mean())
+    assert math.isfinite(doc_all["threshold"])   # plain JSON: no Infinity written
     # the network alone predicts otherwise: the gate does not carry over
     assert model.network_alone().gate is None
     # held-out figures computed again (here: another interval level) drop the gate
