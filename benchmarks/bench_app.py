@@ -10,7 +10,9 @@ Prints medians of
 2. after a widget change (the speed, a new value each time, so never from the cache):
    the server-side time of the script run (measured by the app itself and shown at the
    bottom of the page), and the browser round trip until the new number is on the page;
-3. the same server-side time through streamlit's AppTest (no browser).
+3. the same server-side time through streamlit's AppTest (no browser), and (AppTest)
+   after a change to a scenario the model's accuracy gate sends to the full solver
+   (``surrogate gate``): what a planner waits for in about a quarter of the scenarios.
 Targets (issue 6): first estimate <= 5 s; new estimate after a widget change <= 300 ms
 server-side.
 
@@ -169,8 +171,21 @@ def apptest_bench(data: Path, repeat: int) -> dict:
         wall_ms.append(1e3 * (time.perf_counter() - t0))
         script_ms.append(at.session_state["last_run_ms"])
         assert at.session_state["current_doc"]["source"] == "surrogate", "not a surrogate run"
-    return {"apptest_first_run_s": first, "apptest_change_script_ms": script_ms,
-            "apptest_change_wall_ms": wall_ms}
+    out = {"apptest_first_run_s": first, "apptest_change_script_ms": script_ms,
+           "apptest_change_wall_ms": wall_ms}
+    # scenarios the accuracy gate sends to the full solver (slow crossings of long
+    # half-sine humps, where the surrogate's interval is widest); a model without a gate
+    # answers them itself, and they are then not counted
+    gated = []
+    for i in range(repeat):
+        for k, v in (("shape", "half-sine"), ("height_mm", 100.0), ("tyre_factor", 2.0),
+                     ("length_m", 5.0 + 0.05 * i), ("speed_kmh", 12.0 + 0.3 * i)):
+            at.session_state[k] = v
+        at.run()
+        if at.session_state["current_doc"]["source"] != "surrogate":
+            gated.append(at.session_state["last_run_ms"])
+    out["apptest_gated_change_script_ms"] = gated
+    return out
 
 
 def main(argv=None) -> None:
@@ -206,6 +221,11 @@ def main(argv=None) -> None:
     print(f"AppTest: first run {res['apptest_first_run_s']:.2f} s; widget change, script "
           f"time (median) {med(res['apptest_change_script_ms']):.0f} ms, at.run() wall "
           f"(median) {med(res['apptest_change_wall_ms']):.0f} ms")
+    gated = res["apptest_gated_change_script_ms"]
+    if gated:
+        print(f"AppTest: widget change to a scenario the accuracy gate sends to the full "
+              f"solver ({len(gated)} of {args.repeat}), script time (median) "
+              f"{med(gated):.0f} ms, all: {[round(x) for x in gated]}")
     if "screenshot" in res:
         print(f"screenshot: {res['screenshot']}")
 
