@@ -137,15 +137,22 @@ def test_generate_refuses_to_mix_datasets(tmp_path):
                  green_hash="other")
 
 
+class CountingRunner(ToyRunner):
+    """The smooth toy runner, keeping the scenarios it ran (in this process: jobs=1)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.calls: list = []
+
+    def __call__(self, scenario):
+        self.calls.append(scenario)
+        return super().__call__(scenario)
+
+
 def test_a_larger_n_continues_a_sobol_set_and_equals_a_fresh_one(tmp_path):
-    calls = []
-
-    class CountingRunner(ToyRunner):
-        def __call__(self, scenario):
-            calls.append(scenario)
-            return super().__call__(scenario)
-
-    kw = dict(runner=CountingRunner(), progress=False, shard_size=5, seed=3)
+    runner = CountingRunner()
+    calls = runner.calls
+    kw = dict(runner=runner, progress=False, shard_size=5, seed=3)
     generate(tmp_path / "grown", n=12, **kw)
     first = load_dataset(tmp_path / "grown")
     calls.clear()
@@ -186,14 +193,9 @@ def test_a_set_begun_on_another_host_resumes_and_grows(tmp_path, monkeypatch):
     same design: a set begun elsewhere is resumed (its finished shards kept, its manifest's
     design hash that of the design it was begun with) and grown; a design that differs by
     more than DESIGN_RTOL is still refused."""
-    calls = []
-
-    class CountingRunner(ToyRunner):
-        def __call__(self, scenario):
-            calls.append(scenario)
-            return super().__call__(scenario)
-
-    kw = dict(runner=CountingRunner(), progress=False, shard_size=5, seed=3)
+    runner = CountingRunner()
+    calls = runner.calls
+    kw = dict(runner=runner, progress=False, shard_size=5, seed=3)
     out = generate(tmp_path / "set", n=12, **kw)
     (out / shard_name(1)).unlink()                 # rows 5-9 lost: a kill, say
     before = json.loads((out / MANIFEST).read_text())
