@@ -75,7 +75,8 @@ def main() -> None:
     answered = model.answered(pred)
     at_gate = served_figures(err, answered, median=gate.median, p95=gate.p95)
     stored = (model.meta.get("gate") or {}).get("test") or {}
-    doc = {"model": args.model, "score": gate.score, "threshold": gate.threshold,
+    doc = {"model": args.model, "score": gate.score,   # null threshold: nothing answered
+           "threshold": None if gate.threshold == -np.inf else gate.threshold,
            "test": at_gate, "meta_test_equal": all(
                np.isclose(at_gate[k], stored[k]) for k in ("answered_fraction", "worst_p95",
                                                            "worst_median") if k in stored)}
@@ -91,7 +92,7 @@ def main() -> None:
     for f in FRACTIONS:
         t = np.quantile(score[ok], f) if f < 1 else np.inf
         fig = served_figures(err, ok & (score <= t), median=gate.median, p95=gate.p95)
-        curve.append({"threshold": float(t), **fig})
+        curve.append({"threshold": None if f == 1 else float(t), **fig})   # null: all
         print(f"  threshold {t:7.4f}: answered {100 * fig['answered_fraction']:5.1f} %, served "
               f"worst p95 {100 * fig['worst_p95']:5.2f} %, cells at both targets "
               f"{fig['cells_at_both_targets']:3d}")

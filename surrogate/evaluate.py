@@ -276,7 +276,8 @@ def evaluate(model_dir, data_dir, out_dir, *, baselines=("knn", "gp"),
         # scored against the design's targets, whatever targets the gate was set for
         g = model.gate
         served = served_figures(relative_error(y[te], mlp.value_m_s), model.answered(mlp))
-        served = {"gate": {"score": g.score, "threshold": g.threshold,
+        served = {"gate": {"score": g.score,   # null: the gate answers nothing (meta.json's)
+                           "threshold": None if g.threshold == -np.inf else g.threshold,
                            "targets": {"median": g.median, "p95": g.p95}},
                   **served, "meets_target": served["cells_at_both_targets"] == domain.N_OUTPUTS}
     summary["mlp"]["interval"] = {"level": model.interval_level} | (
