@@ -260,8 +260,9 @@ def evaluate(model_dir, data_dir, out_dir, *, baselines=("knn", "gp"),
     rows = []
     summary = {}
     by_input = []
+    errs = {}
     for name, p in preds.items():
-        err = relative_error(y[te], p)
+        err = errs[name] = relative_error(y[te], p)
         r = error_table(y[te], p, name)
         rows += r
         by_input += error_by_input_table(shape_idx[te], cont[te], err, name, model.bounds)
@@ -275,7 +276,7 @@ def evaluate(model_dir, data_dir, out_dir, *, baselines=("knn", "gp"),
     if model.gate is not None:   # what the app serves: the gate's answers, the rest full solver
         # scored against the design's targets, whatever targets the gate was set for
         g = model.gate
-        served = served_figures(relative_error(y[te], mlp.value_m_s), model.answered(mlp))
+        served = served_figures(errs["mlp"], model.answered(mlp))
         served = {"gate": {"score": g.score,   # null: the gate answers nothing (meta.json's)
                            "threshold": None if g.threshold == -np.inf else g.threshold,
                            "targets": {"median": g.median, "p95": g.p95}},

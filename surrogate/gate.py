@@ -127,8 +127,11 @@ def served_figures(err: np.ndarray, answered: np.ndarray, *, median: float = TAR
 
 
 def _meets(err, answered, median, p95) -> bool:
-    f = served_figures(err, answered, median=median, p95=p95)
-    return f["cells_at_both_targets"] == err.shape[1]
+    """Every cell of the served errors at or below both targets (what the bisection asks,
+    without the rest of :func:`served_figures`)."""
+    e = served(err, answered)
+    return bool(np.all(np.median(e, axis=0) <= median)
+                and np.all(np.quantile(e, 0.95, axis=0) <= p95))
 
 
 def gate_threshold(err: np.ndarray, score: np.ndarray, ok: np.ndarray | None = None, *,

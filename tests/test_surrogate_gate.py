@@ -59,6 +59,8 @@ def test_threshold_is_the_largest_that_meets_the_targets(seed):
     if _meets(err, ok, median, p95):
         want = math.inf
     assert t == want
+    # an interior threshold: the case answers some scenarios and sends others on
+    assert 0.3 < np.mean(ok & (score <= t)) < 0.9
     assert _meets(err, ok & (score <= t), median, p95)
     # answering fewer scenarios never raises a cell's median or p95
     for lo, hi in zip(np.quantile(score, [0.2, 0.5, 0.7]), np.quantile(score, [0.5, 0.7, 1.0]),
