@@ -20,7 +20,11 @@ decay; "jitter-2" trains each epoch on the rows' features at freshly jittered in
 targets unjittered); "half-rows" and "quarter-rows" train on every 2nd or 4th row for 2 or
 4 times the epochs (equal optimiser steps); "wide" is 5 x 256; "speed-amp" and
 "speed-amp-2" multiply the modal phase features by v / v_max and by its square (the
-ringing a kink leaves grows with the speed; docs/surrogate.md "Session 28"). Each run
+ringing a kink leaves grows with the speed; docs/surrogate.md "Session 28"); "maxout-k"
+takes each output as the largest of k; "phasor" and "phasor-wh" multiply each output by
+an interference factor |1 + sum_k c_k p_k| of the modal phasors p_k of the shape's lags
+(all four modes, or the two wheel-hop ones) with complex c_k from the head
+(docs/surrogate.md "Session 30"). Each run
 prints the shape's median, worst median, worst p95 and cells at both targets on its
 training rows (every second) and its test rows, the network alone (no residual
 correction).
@@ -61,7 +65,8 @@ RUNS = {"l1": {}, "tail-0.5": _tail(0.5, 0.1), "tail-1": _tail(1.0, 0.1),
         "half-rows": {"train_fraction": 0.5}, "quarter-rows": {"train_fraction": 0.25},
         "wide": {"hidden": (256,) * 5}, "speed-amp": {"speed_power": 1.0},
         "speed-amp-2": {"speed_power": 2.0}, "maxout-2": {"maxout": 2},
-        "maxout-4": {"maxout": 4}}
+        "maxout-4": {"maxout": 4}, "phasor": {"phasor": "all"},
+        "phasor-wh": {"phasor": "wheel-hop"}}
 
 
 def jittered_epoch(train_epoch, s_tr: np.ndarray, c_tr: np.ndarray, sigma: float,
@@ -154,6 +159,77 @@ def maxout_ensemble(k: int):
     return MaxoutEnsemble
 
 
+def phasor_ensemble(shape: str, modes: str):
+    """An :class:`surrogate.model.Ensemble` (with heads) whose every output is a smooth
+    part times an interference factor: ln y = base + ln |1 + sum_k c_k p_k|, where p_k are
+    the modal phase features exp(-s tau) exp(i w tau) of the lags between the kinks the
+    shape has (``modes``: "all" four modes, or the two "wheel-hop" ones) and the complex
+    c_k are further outputs of the head, smooth functions of the inputs. The fringes along
+    the hump length (docs/surrogate.md, "Session 28") are the ringing of one kink meeting
+    that of the next, |A_2 + A_1 exp(-s tau) exp(i w tau)|: a product of a smooth
+    amplitude ratio and a known phasor, which a plain MLP of the phasors must learn as a
+    product and the factor states outright."""
+    import math
+
+    import torch
+    from torch import nn
+
+    from surrogate.model import Ensemble
+
+    lags = [domain.LAG_NAMES.index(lag) for lag in domain.SHAPE_LAGS[shape]]
+    mode_ix = list(range(domain.N_MODES)) if modes == "all" else [2, 3]
+    k = len(lags) * len(mode_ix)
+
+    class PhasorEnsemble(Ensemble):
+        def __init__(self, config) -> None:
+            super().__init__(config)
+            if not self.head_weights:
+                raise ValueError("phasor runs need heads (heads='component')")
+            m, g, a, b = self.head_weights[-1].shape
+            w = torch.empty(m, g, a, b * (1 + 2 * k))
+            for i in range(m):
+                for h in range(g):
+                    nn.init.kaiming_uniform_(w[i, h].T, a=math.sqrt(5))
+            bound = 1 / math.sqrt(a)
+            bias = torch.empty(m, g, 1, b * (1 + 2 * k)).uniform_(-bound, bound)
+            w = w.view(m, g, a, b, 1 + 2 * k)
+            w[..., 1:] *= 0.1                  # the factor starts near 1
+            bias = bias.view(m, g, 1, b, 1 + 2 * k)
+            bias[..., 1:] = 0
+            self.head_weights[-1] = nn.Parameter(w.reshape(m, g, a, -1))
+            self.head_biases[-1] = nn.Parameter(bias.reshape(m, g, 1, -1))
+
+        def forward(self, x):
+            modal = x[..., domain.N_FEATURES:].unflatten(-1, (2, domain.N_MODES, -1))
+            p = modal[..., mode_ix, :][..., lags].flatten(-2)        # (.., n, 2, k)
+            h = self.scale_inputs(x)
+            if h.dim() == 2:
+                h = h.unsqueeze(0).expand(self.config.n_members, -1, -1)
+                p = p.unsqueeze(0).expand(self.config.n_members, *p.shape)
+            for w, b in zip(self.weights, self.biases, strict=True):
+                h = self.act(torch.baddbmm(b, h, w))
+            m, n, width = h.shape
+            g = self.head_weights[0].shape[1]
+            h = h.unsqueeze(1).expand(m, g, n, width).reshape(m * g, n, width)
+            last = len(self.head_weights) - 1
+            for i, (w, b) in enumerate(zip(self.head_weights, self.head_biases, strict=True)):
+                h = torch.baddbmm(b.reshape(m * g, *b.shape[-2:]), h,
+                                  w.reshape(m * g, *w.shape[-2:]))
+                if i < last:
+                    h = self.act(h)
+            h = h.view(m, g, n, -1, 1 + 2 * k)
+            base, cr, ci = h[..., 0], h[..., 1:1 + k], h[..., 1 + k:]
+            pc, ps = p[:, None, :, None, 0], p[:, None, :, None, 1]  # (m, 1, n, 1, k)
+            re = 1 + (cr * pc - ci * ps).sum(-1)
+            im = (cr * ps + ci * pc).sum(-1)
+            ln_factor = 0.5 * torch.log(re * re + im * im + 1e-2)
+            std = self.y_std[torch.as_tensor(np.stack(self.config.groups))]  # (g, out)
+            out = base + ln_factor / std[None, :, None, :]
+            return out.permute(0, 2, 1, 3).reshape(m, n, -1)[..., self.order]
+
+    return PhasorEnsemble
+
+
 __doc__ += "".join(f"    {k}: {v or 'none (the registered recipe)'}\n" for k, v in RUNS.items())
 
 
@@ -188,6 +264,7 @@ def main() -> None:
         power = changes.pop("speed_power", 0.0)
         jitter = changes.pop("jitter", 0.0)
         maxout = changes.pop("maxout", 0)
+        phasor = changes.pop("phasor", None)
         fraction = changes.pop("train_fraction", 1.0)
         if fraction < 1:   # every k-th training row, for k times the epochs (equal steps)
             changes |= {"max_epochs": round(args.epochs / fraction),
@@ -206,6 +283,8 @@ def main() -> None:
                                                        cfg.features, 0)
         if maxout:
             train_module.Ensemble = maxout_ensemble(maxout)
+        if phasor:
+            train_module.Ensemble = phasor_ensemble(args.shape, phasor)
         try:
             ens, _ = fit(x[rows], logy[rows], x[va], logy[va], cfg)
         finally:

@@ -63,15 +63,25 @@ def _add_generation(p) -> None:
 
 
 def _add_training(p) -> None:
-    from surrogate.config import FEATURE_SETS, LOSSES, NETWORK_HEADS, NETWORK_OUTPUTS, TrainConfig
+    from surrogate.config import (
+        FEATURE_SETS,
+        FINETUNE_BATCH_SIZE,
+        FINETUNE_EPOCHS,
+        FINETUNE_LR,
+        LOSSES,
+        NETWORK_HEADS,
+        NETWORK_OUTPUTS,
+        TrainConfig,
+    )
 
     d = TrainConfig()
     p.add_argument("--hidden", type=hidden_widths, default=d.hidden,
                    help=f"hidden layer widths ({','.join(map(str, d.hidden))})")
     p.add_argument("--members", type=int, default=d.n_members,
                    help=f"ensemble size ({d.n_members})")
-    p.add_argument("--epochs", type=int, default=d.max_epochs,
-                   help=f"maximum epochs ({d.max_epochs})")
+    p.add_argument("--epochs", type=int, default=None,
+                   help=f"maximum epochs ({d.max_epochs}; retrain with --base: "
+                   f"{FINETUNE_EPOCHS})")
     p.add_argument("--patience", type=int, default=d.patience,
                    help=f"early-stopping patience in epochs ({d.patience})")
     p.add_argument("--loss", choices=LOSSES, default=d.loss,
@@ -99,9 +109,11 @@ def _add_training(p) -> None:
                    "x, y and z; needs --outputs components)")
     p.add_argument("--trunk-layers", type=int, default=None,
                    help="hidden layers shared by the heads (default: all but the last two)")
-    p.add_argument("--batch-size", type=int, default=d.batch_size,
-                   help=f"minibatch size ({d.batch_size})")
-    p.add_argument("--lr", type=float, default=d.lr, help=f"Adam learning rate ({d.lr:g})")
+    p.add_argument("--batch-size", type=int, default=None,
+                   help=f"minibatch size ({d.batch_size}; retrain with --base: "
+                   f"{FINETUNE_BATCH_SIZE})")
+    p.add_argument("--lr", type=float, default=None,
+                   help=f"Adam learning rate ({d.lr:g}; retrain with --base: {FINETUNE_LR:g})")
     p.add_argument("--train-seed", type=int, default=d.seed,
                    help=f"seed of the split and of the initialisation ({d.seed})")
     p.add_argument("--init-seed", type=int, default=None,
@@ -114,16 +126,28 @@ def _add_training(p) -> None:
                    help="wall-time cap of the training (default: none)")
 
 
-def _train_config(args):
-    from surrogate.config import TrainConfig
+def _train_config(args, *, fine_tuning: bool = False):
+    """The TrainConfig of the training flags; ``fine_tuning`` (retrain --base): the
+    epochs, lr and batch size not given are the fine-tuning's defaults."""
+    from surrogate.config import (
+        FINETUNE_BATCH_SIZE,
+        FINETUNE_EPOCHS,
+        FINETUNE_LR,
+        TrainConfig,
+    )
 
+    d = TrainConfig()
+    for key, value in (("epochs", FINETUNE_EPOCHS if fine_tuning else d.max_epochs),
+                       ("lr", FINETUNE_LR if fine_tuning else d.lr),
+                       ("batch_size", FINETUNE_BATCH_SIZE if fine_tuning else d.batch_size)):
+        if getattr(args, key) is None:
+            setattr(args, key, value)
     check_range("--members", args.members, 1, 100, "(-)")
     check_range("--epochs", args.epochs, 1, 1e7, "epochs")
     check_range("--patience", args.patience, 1, 1e7, "epochs")
     check_range("--batch-size", args.batch_size, 1, 1e6, "rows")
     check_range("--lr", args.lr, 0, 1, "(-)", lo_open=True)
     check_range("--threads", args.threads, 1, 256, "threads")
-    d = TrainConfig()
     tail = {}
     for flag, key, value, (lo, hi, lo_open) in (
             ("--tail-fraction", "tail_fraction", args.tail_fraction, (0, 1, True)),
@@ -306,14 +330,33 @@ def cmd_correct(args) -> int:
     return 0
 
 
+# the training flags a fine-tuning takes from its base model (retrain --base)
+_ARCHITECTURE_FLAGS = {"hidden": "--hidden", "n_members": "--members",
+                       "features": "--features", "outputs": "--outputs", "heads": "--heads",
+                       "trunk_layers": "--trunk-layers", "loss": "--loss",
+                       "tail_fraction": "--tail-fraction", "tail_weight": "--tail-weight",
+                       "patience": "--patience", "init_seed": "--init-seed"}
+
+
 def cmd_retrain(args) -> int:
+    from surrogate.config import TrainConfig
     from surrogate.retrain import retrain
 
+    base = None if args.base.lower() == "none" else args.base
+    config = _train_config(args, fine_tuning=base is not None)
+    if base is not None:
+        d = TrainConfig()
+        given = [flag for key, flag in _ARCHITECTURE_FLAGS.items()
+                 if getattr(config, key) != getattr(d, key)]
+        if given:
+            raise InputError(f"{', '.join(given)}: retrain --base {base} fine-tunes the base "
+                             "model's networks, whose architecture and loss are its own; "
+                             "give --base none to train from fresh weights with these")
     retrain(args.soil, work=args.work, n=args.n, seed=args.seed, jobs=args.jobs,
-            backend=args.backend, scheduler=args.scheduler, config=_train_config(args),
+            backend=args.backend, scheduler=args.scheduler, config=config,
             runner=_runner(args.runner), progress=not args.quiet, restart=args.restart,
             echo=lambda s: print(s, file=sys.stderr),
-            x_by_reciprocity=not args.x_by_translation)
+            x_by_reciprocity=not args.x_by_translation, base=base)
     return 0
 
 
@@ -448,6 +491,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="Green's functions in one FE run instead of two (faster; the x "
                         "component is then translated from one source and only "
                         "approximate, docs/ground.md section 10)")
+    p.add_argument("--base", default="ducarne2017", metavar="MODEL",
+                   help="a model of another soil (soil id or checkpoint directory) whose "
+                   "networks are fine-tuned on the new set (ducarne2017; its architecture "
+                   "is kept, --epochs, --lr, --batch-size and --threads apply); none: train "
+                   "from fresh weights with the training flags")
     _add_generation(p)
     _add_training(p)
     p.set_defaults(func=cmd_retrain)

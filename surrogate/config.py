@@ -98,6 +98,12 @@ class TrainConfig:
     shape: str | None = None          # train on the scenarios of this hump shape only
     #                                   (surrogate.domain.SHAPES; a member of an ensemble
     #                                   per shape, surrogate.experts); None: all shapes
+    init_from: str | None = None      # a checkpoint directory whose weights and output
+    #                                   scaling start the training (fine-tuning a model
+    #                                   of another soil on this set: surrogate retrain
+    #                                   --base); its architecture, feature set, domain
+    #                                   and shape must be this configuration's. None:
+    #                                   fresh weights
 
     def __post_init__(self) -> None:
         from surrogate.domain import SHAPES  # domain imports this module
@@ -140,9 +146,9 @@ class TrainConfig:
     def to_json(self) -> dict:
         """The hyperparameters as stored in meta.json (``column_weights`` only when set,
         ``features`` only when not "physics", ``outputs`` only when not "all", ``heads``,
-        ``trunk_layers``, ``init_seed`` and ``shape`` only when set, ``tail_fraction`` and
-        ``tail_weight`` only with the "l1-tail" loss, so that older records compare
-        equal)."""
+        ``trunk_layers``, ``init_seed``, ``shape`` and ``init_from`` only when set,
+        ``tail_fraction`` and ``tail_weight`` only with the "l1-tail" loss, so that older
+        records compare equal)."""
         out = asdict(self) | {"hidden": list(self.hidden)}
         if self.features == "physics":
             del out["features"]
@@ -156,6 +162,8 @@ class TrainConfig:
             del out["init_seed"]
         if self.shape is None:
             del out["shape"]
+        if self.init_from is None:
+            del out["init_from"]
         if self.loss != "l1-tail":
             del out["tail_fraction"], out["tail_weight"]
         if self.column_weights is None:
@@ -173,3 +181,31 @@ class TrainConfig:
                            activation=self.activation, features=self.features,
                            outputs=self.outputs, heads=self.heads,
                            trunk_layers=self.trunk_layers)
+
+
+# Fine-tuning a model of another soil on a new site's set (surrogate retrain --base): on
+# the example site's 4,000 scenarios, 300 epochs at 1e-3 gave the same test errors as 600
+# at 1e-3 and 300 at 3e-4 (docs/surrogate.md, "Session 30")
+FINETUNE_EPOCHS = 300
+FINETUNE_LR = 1e-3
+FINETUNE_BATCH_SIZE = 64
+
+
+def finetune_config(base_train_config: dict, init_from: str, *,
+                    epochs: int = FINETUNE_EPOCHS, lr: float = FINETUNE_LR,
+                    batch_size: int = FINETUNE_BATCH_SIZE, threads: int | None = 1,
+                    seed: int = 0) -> TrainConfig:
+    """The :class:`TrainConfig` that continues the checkpoint ``init_from``, whose
+    meta.json ``train_config`` is ``base_train_config``, on another training set: its
+    architecture, features, outputs, heads, loss and shape; the cosine schedule over
+    ``epochs`` from ``lr``, early stopping only by keeping each member's best validation
+    epoch (patience = epochs); the split of ``seed`` (the new set's split, as a training
+    from scratch would have it); the default spread and interval settings."""
+    keep = ("hidden", "n_members", "activation", "loss", "tail_fraction", "tail_weight",
+            "features", "outputs", "heads", "trunk_layers", "shape")
+    given = {k: base_train_config[k] for k in keep if k in base_train_config}
+    check_range("epochs", epochs, 1, 1e7, "epochs")
+    check_range("lr", lr, 0, 1, "(-)", lo_open=True)
+    return TrainConfig(**given, max_epochs=int(epochs), patience=int(epochs), lr=float(lr),
+                       batch_size=int(batch_size), threads=threads, seed=int(seed),
+                       init_from=str(init_from))

@@ -11,9 +11,14 @@ command skips the finished stages and resumes the interrupted one:
                  kept if a Green's function of exactly this soil and spec is already stored
 3. ``dataset``   the training set in ``<work>/dataset`` (itself resumable shard by shard)
 4. ``train``     the ensemble in ``<work>/model`` (an interrupted training goes on from
-                 its last saved epoch: ``surrogate.train.training_state_path``), and its
-                 accuracy gate (``surrogate.gate``: which predictions the app answers
-                 from the surrogate, the rest from the full solver)
+                 its last saved epoch: ``surrogate.train.training_state_path``). With a
+                 ``base`` model (``--base``, by default the registered ``ducarne2017``),
+                 its networks are fine-tuned on the new set instead of trained from
+                 fresh weights: for an ensemble per shape, each shape's checkpoint in
+                 ``<work>/shapes/<shape>`` (a finished one is kept), then the ensemble per
+                 shape (``surrogate.experts``). Then its accuracy gate
+                 (``surrogate.gate``: which predictions the app answers from the
+                 surrogate, the rest from the full solver)
 5. ``evaluate``  test-split errors and baselines in ``<work>/evaluation``
 6. ``register``  copy model + evaluation to ``data/models/<soil id>/`` atomically (a
                  temporary directory renamed into place), where ``load_model(soil id)``
@@ -66,6 +71,10 @@ class RetrainContext:
     echo: Callable[[str], None] = print
     soil: object = None
     x_by_reciprocity: bool = True      # x component of the Green's functions (highfi.green)
+    base: Path | None = None           # a model of another soil to fine-tune (None: train
+    #                                    from fresh weights with ``config``); ``config``
+    #                                    then gives the fine-tuning's epochs, lr, batch
+    #                                    size and threads (surrogate.config.finetune_config)
 
     @property
     def soil_id(self) -> str:
@@ -171,22 +180,26 @@ def stage_train(ctx: RetrainContext) -> dict:
     from surrogate.gate import gate_dir
     from surrogate.train import TrainingStateMismatch, epoch_bar, train_dir
 
-    bar = epoch_bar(ctx.config.max_epochs) if ctx.progress else None
-
     def resuming(done: int) -> None:
         ctx.echo(f"resuming the training from the end of epoch {done}")
 
-    try:
+    def train_one(out: Path, config: TrainConfig) -> None:
+        bar = epoch_bar(config.max_epochs) if ctx.progress else None   # one per training
         try:
-            train_dir(ctx.dataset_dir, ctx.model_dir, ctx.config, progress=bar,
-                      on_resume=resuming)
-        except TrainingStateMismatch as exc:  # e.g. the set was made again in between
-            ctx.echo(f"the interrupted training in {exc.path} belongs to another training "
-                     f"({'; '.join(exc.reasons)}): training from epoch 1")
-            train_dir(ctx.dataset_dir, ctx.model_dir, ctx.config, progress=bar, restart=True)
-    finally:
-        if bar is not None:
-            bar.close()
+            try:
+                train_dir(ctx.dataset_dir, out, config, progress=bar, on_resume=resuming)
+            except TrainingStateMismatch as exc:  # e.g. the set was made again in between
+                ctx.echo(f"the interrupted training in {exc.path} belongs to another "
+                         f"training ({'; '.join(exc.reasons)}): training from epoch 1")
+                train_dir(ctx.dataset_dir, out, config, progress=bar, restart=True)
+        finally:
+            if bar is not None:
+                bar.close()
+
+    if ctx.base is None:
+        train_one(ctx.model_dir, ctx.config)
+    else:
+        _fine_tune(ctx, train_one)
     # which predictions the app answers from the surrogate (surrogate.gate)
     gate = gate_dir(ctx.model_dir, ctx.dataset_dir, echo=ctx.echo)
     meta = json.loads((ctx.model_dir / "meta.json").read_text())
@@ -194,6 +207,62 @@ def stage_train(ctx: RetrainContext) -> dict:
                                                       for k in ("worst_median", "worst_p95")},
             "gate_answered_fraction": (gate.get("test") or gate["validation"])[
                 "answered_fraction"]}
+
+
+def base_configs(base: Path, template: TrainConfig) -> dict[str | None, TrainConfig]:
+    """The fine-tuning configurations of a base model (a checkpoint directory): {None:
+    config} for a model of all shapes, {shape: config} for an ensemble per shape (each
+    shape's checkpoint continued), each from :func:`surrogate.config.finetune_config` with
+    the epochs, lr, batch size, threads and split seed of ``template``."""
+    from surrogate.config import finetune_config
+    from surrogate.experts import KEY, _safe_subdir
+    from surrogate.model import read_meta
+
+    meta = read_meta(base, experts=True)
+    dirs = ({None: base} if KEY not in meta else
+            {s: _safe_subdir(base, name) for s, name in meta[KEY]["models"].items()})
+    out = {}
+    for shape, d in dirs.items():
+        m = read_meta(d)
+        if "train_config" not in m:
+            raise InputError(f"--base {str(base)!r}: {d / 'meta.json'} records no "
+                             "train_config, so its training cannot be continued")
+        out[shape] = finetune_config(m["train_config"], str(d), epochs=template.max_epochs,
+                                     lr=template.lr, batch_size=template.batch_size,
+                                     threads=template.threads, seed=template.seed)
+    return out
+
+
+def _fine_tune(ctx: RetrainContext, train_one) -> None:
+    """The train stage with a base model: each of its checkpoints continued on the new
+    set; an ensemble per shape is put together from the shapes' (a shape's checkpoint of
+    the same configuration and training set, left by an interrupted run, is kept)."""
+    from surrogate.dataset import dataset_hash, load_dataset
+    from surrogate.experts import experts_dir
+
+    configs = base_configs(ctx.base, ctx.config)
+    if list(configs) == [None]:
+        train_one(ctx.model_dir, configs[None])
+        return
+    digest = dataset_hash(load_dataset(ctx.dataset_dir))
+    dirs = []
+    for shape, config in configs.items():
+        out = ctx.work / "shapes" / shape
+        try:
+            meta = json.loads((out / "meta.json").read_text(encoding="utf-8"))
+            done = (meta["train_config"] == config.to_json()
+                    and meta["dataset"]["hash"] == digest)
+        except (OSError, ValueError, KeyError, TypeError):
+            done = False
+        if done:
+            ctx.echo(f"{shape}: fine-tuned before, kept ({out})")
+        else:
+            ctx.echo(f"{shape}: fine-tuning {config.init_from} ({config.n_members} members, "
+                     f"{config.max_epochs} epochs)")
+            train_one(out, config)
+        dirs.append(out)
+    experts_dir(dirs, ctx.dataset_dir, ctx.model_dir, echo=ctx.echo)
+    shutil.rmtree(ctx.work / "shapes")   # copied into the model: not kept twice
 
 
 def stage_evaluate(ctx: RetrainContext) -> dict:
@@ -204,13 +273,16 @@ def stage_evaluate(ctx: RetrainContext) -> dict:
 
 
 def stage_register(ctx: RetrainContext) -> dict:
-    from surrogate.model import load_checkpoint
+    from surrogate.predict import load_model
 
-    load_checkpoint(ctx.model_dir)  # register only a checkpoint that loads
+    load_model(ctx.model_dir)  # register only a model that loads (an ensemble per shape too)
     target = models_dir() / ctx.soil_id
     with staged_dir(target) as tmp:
         for f in ctx.model_dir.iterdir():
-            shutil.copy2(f, tmp / f.name)
+            if f.is_dir():   # a shape's checkpoint of an ensemble per shape
+                shutil.copytree(f, tmp / f.name)
+            else:
+                shutil.copy2(f, tmp / f.name)
         if ctx.evaluation_dir.is_dir():
             shutil.copytree(ctx.evaluation_dir, tmp / "evaluation")
         shutil.copyfile(ctx.work / "soil.toml", tmp / "soil.toml")
@@ -300,14 +372,17 @@ def retrain(soil_file: str | Path, *, work: str | Path | None = None, n: int = 4
             seed: int = 0, jobs: int = 2, backend: str = "loky", scheduler=None,
             config: TrainConfig | None = None, runner=None, progress: bool = True,
             restart: bool = False, echo: Callable[[str], None] = print,
-            x_by_reciprocity: bool = True) -> Path:
+            x_by_reciprocity: bool = True, base: str | Path | None = None) -> Path:
     """Run (or resume) every stage for the soil in ``soil_file``; return the registered
     model directory ``data/models/<soil id>/``. ``x_by_reciprocity=False`` makes the
     Green's functions in one run instead of two (the x component then only approximate:
-    docs/ground.md section 10)."""
+    docs/ground.md section 10). ``base``: a model (soil id or directory) whose networks
+    are fine-tuned on the new set instead of trained from fresh weights (``config`` gives
+    the fine-tuning's epochs, lr, batch size and threads; :func:`base_configs`)."""
     import sys
 
     from highfi.soil import load_soil
+    from surrogate.model import read_meta, resolve_model_path
 
     config = config or TrainConfig()
     soil_file = Path(soil_file)
@@ -316,9 +391,21 @@ def retrain(soil_file: str | Path, *, work: str | Path | None = None, n: int = 4
     if restart and work.exists():
         shutil.rmtree(work)
     (work / "stages").mkdir(parents=True, exist_ok=True)
+    base_record = None
+    if base is not None:
+        base = resolve_model_path(base)
+        base_soil = read_meta(base, experts=True).get("soil")
+        if base_soil == soil.id:
+            raise InputError(f"--base {str(base)!r} is a model of soil {soil.id!r} itself, "
+                             "which this run would register over; give another soil's "
+                             "model, or --base none to train from fresh weights")
+        starts = base_configs(base, config)   # a base that cannot be continued fails here
+        base_record = {"path": str(base), "soil": base_soil, "weights_sha256": {
+            str(shape): read_meta(c.init_from)["weights"]["sha256"]
+            for shape, c in starts.items()}}
     params = {"soil_id": soil.id, "soil_sha256": _file_sha256(soil_file), "n": int(n),
               "x_by_reciprocity": bool(x_by_reciprocity),
-              "seed": int(seed), "train_config": config.to_json()}
+              "seed": int(seed), "train_config": config.to_json() | {"base": base_record}}
     ppath = work / "retrain.json"
     if ppath.exists():
         old = json.loads(ppath.read_text())
@@ -339,14 +426,19 @@ def retrain(soil_file: str | Path, *, work: str | Path | None = None, n: int = 4
         write_json(ppath, params)
     ctx = RetrainContext(soil_file=soil_file, work=work, n=n, seed=seed, jobs=jobs,
                          backend=backend, scheduler=scheduler, config=config, runner=runner,
-                         progress=progress, echo=echo, x_by_reciprocity=x_by_reciprocity)
+                         progress=progress, echo=echo, x_by_reciprocity=x_by_reciprocity,
+                         base=base)
     _set_aside_older_dataset(ctx)
     module = sys.modules[__name__]
     for i, stage in enumerate(STAGES, start=1):
         marker = marker_path(work, stage)
         if stage == "train" and marker.exists() and _model_is_stale(ctx):
-            echo("the training set changed since the model was trained (dataset hash): the "
-                 f"stages {', '.join(TRAINING_STAGES)} run again")
+            if (ctx.model_dir / "meta.json").is_file():
+                echo("the training set changed since the model was trained (dataset hash): "
+                     f"the stages {', '.join(TRAINING_STAGES)} run again")
+            else:   # (a clone: the work directory's copy of the model is not shipped)
+                echo(f"the trained model is not in {ctx.model_dir}: the stages "
+                     f"{', '.join(TRAINING_STAGES)} run again")
             _rerun_training_stages(work)
         if stage != "soil" and marker.exists():
             echo(f"[{i}/{len(STAGES)}] {stage}: done before, skipped")

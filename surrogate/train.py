@@ -248,6 +248,8 @@ def _state_key(x_train, y_train, x_val, y_val, config: TrainConfig) -> dict:
         digest.update(str(a.shape).encode())
         digest.update(a.tobytes())
     cfg = {k: v for k, v in config.to_json().items() if k not in _RESUMABLE_CHANGES}
+    if config.init_from is not None:   # the start's weights, not only its path
+        cfg["init_from"] = init_record(config)
     return {"config": cfg, "rows_sha256": digest.hexdigest(), "torch": str(torch.__version__)}
 
 
@@ -382,14 +384,60 @@ def _keep_best(loop: _Loop, model, vl: np.ndarray) -> None:
         loop.best_epoch[better] = loop.epoch
 
 
+def initial_model(config: TrainConfig, bounds) -> Ensemble:
+    """The checkpoint ``config.init_from`` as the start of a training, or
+    :class:`InputError` if it is not one that this configuration can continue: its
+    architecture (members, layers, features, outputs, heads), its domain ``bounds`` and
+    its hump shape must be this configuration's."""
+    from surrogate.model import load_checkpoint
+
+    model, meta = load_checkpoint(config.init_from)
+    want = config.model_config
+    diff = [k for k in ("hidden", "n_members", "activation", "features", "outputs", "heads",
+                        "trunk_layers") if getattr(model.config, k) != getattr(want, k)]
+    if diff:
+        raise InputError(
+            f"init_from = {config.init_from!r}: its architecture differs from the training's "
+            "in " + ", ".join(f"{k} ({getattr(model.config, k)!r} against "
+                              f"{getattr(want, k)!r})" for k in diff))
+    if domain.bounds_from_json(meta["bounds"]) != dict(bounds):
+        raise InputError(f"init_from = {config.init_from!r} was trained on another domain "
+                         f"({meta['bounds']}) than the training set's "
+                         f"({domain.bounds_to_json(bounds)})")
+    shape = (meta.get("train_config") or {}).get("shape")
+    if shape != config.shape:
+        raise InputError(f"init_from = {config.init_from!r} was trained on the "
+                         f"{shape or 'all'} hump shape(s); this training is for "
+                         f"{config.shape or 'all shapes'}")
+    model.train()
+    return model
+
+
+def init_record(config: TrainConfig) -> dict | None:
+    """What meta.json records of the checkpoint a fine-tuning started from (None without
+    one): its path, weights' SHA-256, soil and training set."""
+    if config.init_from is None:
+        return None
+    from surrogate.model import read_meta
+
+    meta = read_meta(config.init_from)
+    return {"path": str(config.init_from), "weights_sha256": meta["weights"]["sha256"],
+            "soil": meta.get("soil"), "dataset_hash": (meta.get("dataset") or {}).get("hash")}
+
+
 def _fit(x_train, y_train, x_val, y_val, config, bounds, progress, state_file=None,
          state_every_s=60.0, on_resume=None):
     init_seed = config.seed if config.init_seed is None else config.init_seed
     torch.manual_seed(init_seed)
     gen = torch.Generator().manual_seed(init_seed)
-    model = Ensemble(config.model_config)
-    y_mean = y_train.mean(axis=0)
-    y_std = np.maximum(y_train.std(axis=0), 1e-6)
+    if config.init_from is None:
+        model = Ensemble(config.model_config)
+        y_mean = y_train.mean(axis=0)
+        y_std = np.maximum(y_train.std(axis=0), 1e-6)
+    else:   # fine-tuning: the start's weights and its output scaling, which they assume
+        model = initial_model(config, bounds)
+        y_mean = model.y_mean.double().numpy()
+        y_std = model.y_std.double().numpy()
     if x_train.shape[1] != model.config.n_features:
         raise InputError(f"the training rows have {x_train.shape[1]} features; features = "
                          f"{config.features!r} has {model.config.n_features}")
@@ -514,6 +562,7 @@ def train(df, config: TrainConfig | None = None, *, progress=None,
             "method": "splitmix64(index, seed)",
             "n_train": int(len(tr)), "n_val": int(len(va)), "n_test": int(len(te))},
         "train_config": config.to_json(),
+        **({"init_from": init_record(config)} if config.init_from is not None else {}),
         "history": {k: v for k, v in history.items() if k not in ("train_loss", "val_loss")},
         "versions": versions(),
         "created_utc": datetime.now(UTC).isoformat(timespec="seconds"),
