@@ -110,6 +110,66 @@ def speed_amplitude(x: np.ndarray, c: np.ndarray, power: float) -> np.ndarray:
     return x
 
 
+def _widen_last_head(ens, factor: int):
+    """Give the heads' output layers of ``ens`` (an Ensemble with heads) ``factor`` outputs
+    per column, each (members, heads, in, out x factor) initialised as nn.Linear does;
+    returns the new weight and bias tensors, viewed as (..., out, factor), for the caller
+    to adjust before they become the parameters."""
+    import math
+
+    import torch
+    from torch import nn
+
+    if not ens.head_weights:
+        raise ValueError("this run needs heads (heads='component')")
+    m, g, a, b = ens.head_weights[-1].shape
+    w = torch.empty(m, g, a, b * factor)
+    for i in range(m):
+        for h in range(g):
+            nn.init.kaiming_uniform_(w[i, h].T, a=math.sqrt(5))
+    bound = 1 / math.sqrt(a)
+    bias = torch.empty(m, g, 1, b * factor).uniform_(-bound, bound)
+    return w.view(m, g, a, b, factor), bias.view(m, g, 1, b, factor)
+
+
+def _set_last_head(ens, w, bias) -> None:
+    ens.head_weights[-1] = _parameter(w.flatten(-2))
+    ens.head_biases[-1] = _parameter(bias.flatten(-2))
+
+
+def _parameter(t):
+    from torch import nn
+
+    return nn.Parameter(t.contiguous())
+
+
+def _raw_heads(ens, x):
+    """The trunk and the heads of ``ens`` on raw features ``x``: the heads' last layers'
+    outputs, (members, heads, n, their width), without reordering."""
+    import torch
+
+    h = ens.scale_inputs(x)
+    if h.dim() == 2:
+        h = h.unsqueeze(0).expand(ens.config.n_members, -1, -1)
+    for w, b in zip(ens.weights, ens.biases, strict=True):
+        h = ens.act(torch.baddbmm(b, h, w))
+    m, n, width = h.shape
+    g = ens.head_weights[0].shape[1]
+    h = h.unsqueeze(1).expand(m, g, n, width).reshape(m * g, n, width)
+    last = len(ens.head_weights) - 1
+    for i, (w, b) in enumerate(zip(ens.head_weights, ens.head_biases, strict=True)):
+        h = torch.baddbmm(b.reshape(m * g, *b.shape[-2:]), h, w.reshape(m * g, *w.shape[-2:]))
+        if i < last:
+            h = ens.act(h)
+    return h.view(m, g, n, -1)
+
+
+def _in_order(ens, h):
+    """(members, heads, n, per head) -> (members, n, outputs) in the network's order."""
+    m, g, n, _ = h.shape
+    return h.permute(0, 2, 1, 3).reshape(m, n, -1)[..., ens.order]
+
+
 def maxout_ensemble(k: int):
     """An :class:`surrogate.model.Ensemble` (with heads) whose heads' output layers have
     ``k`` outputs per column, of which each column takes the largest: a maxout output
@@ -117,44 +177,16 @@ def maxout_ensemble(k: int):
     and exit leave; where the largest passes from one event to another, the solver's
     curves have cusps (docs/surrogate.md, "Session 28"), which the largest of ``k``
     smooth functions represents and one smooth function does not."""
-    import math
-
-    import torch
-    from torch import nn
-
     from surrogate.model import Ensemble
 
     class MaxoutEnsemble(Ensemble):
         def __init__(self, config) -> None:
             super().__init__(config)
-            if not self.head_weights:
-                raise ValueError("maxout runs need heads (heads='component')")
-            m, g, a, b = self.head_weights[-1].shape
-            w = torch.empty(m, g, a, b * k)
-            for i in range(m):
-                for h in range(g):
-                    nn.init.kaiming_uniform_(w[i, h].T, a=math.sqrt(5))
-            self.head_weights[-1] = nn.Parameter(w)
-            self.head_biases[-1] = nn.Parameter(
-                torch.empty(m, g, 1, b * k).uniform_(-1 / math.sqrt(a), 1 / math.sqrt(a)))
+            _set_last_head(self, *_widen_last_head(self, k))
 
         def forward(self, x):
-            h = self.scale_inputs(x)
-            if h.dim() == 2:
-                h = h.unsqueeze(0).expand(self.config.n_members, -1, -1)
-            for w, b in zip(self.weights, self.biases, strict=True):
-                h = self.act(torch.baddbmm(b, h, w))
-            m, n, width = h.shape
-            g = self.head_weights[0].shape[1]
-            h = h.unsqueeze(1).expand(m, g, n, width).reshape(m * g, n, width)
-            last = len(self.head_weights) - 1
-            for i, (w, b) in enumerate(zip(self.head_weights, self.head_biases, strict=True)):
-                h = torch.baddbmm(b.reshape(m * g, *b.shape[-2:]), h,
-                                  w.reshape(m * g, *w.shape[-2:]))
-                if i < last:
-                    h = self.act(h)
-            h = h.view(m * g, n, -1, k).amax(-1)
-            return h.view(m, g, n, -1).permute(0, 2, 1, 3).reshape(m, n, -1)[..., self.order]
+            h = _raw_heads(self, x)
+            return _in_order(self, h.unflatten(-1, (-1, k)).amax(-1))
 
     return MaxoutEnsemble
 
@@ -168,11 +200,9 @@ def phasor_ensemble(shape: str, modes: str):
     the hump length (docs/surrogate.md, "Session 28") are the ringing of one kink meeting
     that of the next, |A_2 + A_1 exp(-s tau) exp(i w tau)|: a product of a smooth
     amplitude ratio and a known phasor, which a plain MLP of the phasors must learn as a
-    product and the factor states outright."""
-    import math
-
+    product and the factor states outright (docs/surrogate.md, "Session 30": it does not
+    help)."""
     import torch
-    from torch import nn
 
     from surrogate.model import Ensemble
 
@@ -183,49 +213,24 @@ def phasor_ensemble(shape: str, modes: str):
     class PhasorEnsemble(Ensemble):
         def __init__(self, config) -> None:
             super().__init__(config)
-            if not self.head_weights:
-                raise ValueError("phasor runs need heads (heads='component')")
-            m, g, a, b = self.head_weights[-1].shape
-            w = torch.empty(m, g, a, b * (1 + 2 * k))
-            for i in range(m):
-                for h in range(g):
-                    nn.init.kaiming_uniform_(w[i, h].T, a=math.sqrt(5))
-            bound = 1 / math.sqrt(a)
-            bias = torch.empty(m, g, 1, b * (1 + 2 * k)).uniform_(-bound, bound)
-            w = w.view(m, g, a, b, 1 + 2 * k)
+            w, bias = _widen_last_head(self, 1 + 2 * k)
             w[..., 1:] *= 0.1                  # the factor starts near 1
-            bias = bias.view(m, g, 1, b, 1 + 2 * k)
             bias[..., 1:] = 0
-            self.head_weights[-1] = nn.Parameter(w.reshape(m, g, a, -1))
-            self.head_biases[-1] = nn.Parameter(bias.reshape(m, g, 1, -1))
+            _set_last_head(self, w, bias)
 
         def forward(self, x):
             modal = x[..., domain.N_FEATURES:].unflatten(-1, (2, domain.N_MODES, -1))
             p = modal[..., mode_ix, :][..., lags].flatten(-2)        # (.., n, 2, k)
-            h = self.scale_inputs(x)
-            if h.dim() == 2:
-                h = h.unsqueeze(0).expand(self.config.n_members, -1, -1)
+            if p.dim() == 3:
                 p = p.unsqueeze(0).expand(self.config.n_members, *p.shape)
-            for w, b in zip(self.weights, self.biases, strict=True):
-                h = self.act(torch.baddbmm(b, h, w))
-            m, n, width = h.shape
-            g = self.head_weights[0].shape[1]
-            h = h.unsqueeze(1).expand(m, g, n, width).reshape(m * g, n, width)
-            last = len(self.head_weights) - 1
-            for i, (w, b) in enumerate(zip(self.head_weights, self.head_biases, strict=True)):
-                h = torch.baddbmm(b.reshape(m * g, *b.shape[-2:]), h,
-                                  w.reshape(m * g, *w.shape[-2:]))
-                if i < last:
-                    h = self.act(h)
-            h = h.view(m, g, n, -1, 1 + 2 * k)
+            h = _raw_heads(self, x).unflatten(-1, (-1, 1 + 2 * k))
             base, cr, ci = h[..., 0], h[..., 1:1 + k], h[..., 1 + k:]
             pc, ps = p[:, None, :, None, 0], p[:, None, :, None, 1]  # (m, 1, n, 1, k)
             re = 1 + (cr * pc - ci * ps).sum(-1)
             im = (cr * ps + ci * pc).sum(-1)
             ln_factor = 0.5 * torch.log(re * re + im * im + 1e-2)
             std = self.y_std[torch.as_tensor(np.stack(self.config.groups))]  # (g, out)
-            out = base + ln_factor / std[None, :, None, :]
-            return out.permute(0, 2, 1, 3).reshape(m, n, -1)[..., self.order]
+            return _in_order(self, base + ln_factor / std[None, :, None, :])
 
     return PhasorEnsemble
 
