@@ -239,6 +239,7 @@ def _fine_tune(ctx: RetrainContext, train_one) -> None:
     the same configuration and training set, left by an interrupted run, is kept)."""
     from surrogate.dataset import dataset_hash, load_dataset
     from surrogate.experts import experts_dir
+    from surrogate.train import init_record
 
     configs = base_configs(ctx.base, ctx.config)
     if list(configs) == [None]:
@@ -251,6 +252,7 @@ def _fine_tune(ctx: RetrainContext, train_one) -> None:
         try:
             meta = json.loads((out / "meta.json").read_text(encoding="utf-8"))
             done = (meta["train_config"] == config.to_json()
+                    and meta["init_from"] == init_record(config)
                     and meta["dataset"]["hash"] == digest)
         except (OSError, ValueError, KeyError, TypeError):
             done = False
@@ -366,6 +368,7 @@ def _rerun_training_stages(work: Path) -> None:
     for stage in TRAINING_STAGES:
         marker_path(work, stage).unlink(missing_ok=True)
     training_state_path(work / "model").unlink(missing_ok=True)
+    shutil.rmtree(work / "shapes", ignore_errors=True)   # shapes fine-tuned before
 
 
 def retrain(soil_file: str | Path, *, work: str | Path | None = None, n: int = 4000,
@@ -393,14 +396,20 @@ def retrain(soil_file: str | Path, *, work: str | Path | None = None, n: int = 4
     (work / "stages").mkdir(parents=True, exist_ok=True)
     base_record = None
     if base is not None:
-        base = resolve_model_path(base)
-        base_soil = read_meta(base, experts=True).get("soil")
+        given = str(base)
+        try:
+            base = resolve_model_path(base)
+            base_soil = read_meta(base, experts=True).get("soil")
+        except InputError as exc:
+            raise InputError(f"--base {given}: {exc}; give --base none to train from fresh "
+                             "weights") from None
         if base_soil == soil.id:
             raise InputError(f"--base {str(base)!r} is a model of soil {soil.id!r} itself, "
                              "which this run would register over; give another soil's "
                              "model, or --base none to train from fresh weights")
         starts = base_configs(base, config)   # a base that cannot be continued fails here
-        base_record = {"path": str(base), "soil": base_soil, "weights_sha256": {
+        # (the base as given: a soil id stays the same in another clone)
+        base_record = {"base": given, "soil": base_soil, "weights_sha256": {
             str(shape): read_meta(c.init_from)["weights"]["sha256"]
             for shape, c in starts.items()}}
     params = {"soil_id": soil.id, "soil_sha256": _file_sha256(soil_file), "n": int(n),

@@ -8,6 +8,7 @@ records where it started from."""
 from __future__ import annotations
 
 import json
+import shutil
 from dataclasses import replace
 from pathlib import Path
 
@@ -120,9 +121,12 @@ def test_retrain_fine_tunes_each_shape_resumes_and_registers(base, tmp_path, mon
     trained = []
     real_train_dir = st.train_dir
 
-    def counting(data, out, config, **k):   # stop in the second shape's training
+    stopped = []
+
+    def counting(data, out, config, **k):   # stop in the second shape's training, once
         trained.append(config.shape)
-        if len(trained) == 2:
+        if len(trained) == 2 and not stopped:
+            stopped.append(config.shape)
             raise RuntimeError("interrupted in the half-sine's fine-tuning")
         return real_train_dir(data, out, config, **k)
 
@@ -147,8 +151,18 @@ def test_retrain_fine_tunes_each_shape_resumes_and_registers(base, tmp_path, mon
         assert m["train_config"]["hidden"] == list(TINY.hidden)   # the base's architecture
     assert model.gate is not None
     params = json.loads((work / "retrain.json").read_text())
-    assert params["train_config"]["base"]["path"] == str(experts)
+    assert params["train_config"]["base"]["base"] == str(experts)
     assert set(params["train_config"]["base"]["weights_sha256"]) == set(domain.SHAPES)
+    # a base that is not there is refused, with the way out
+    with pytest.raises(InputError, match="--base nowhere-soil: .*--base none"):
+        rt.retrain(SITE, **(kw | {"base": "nowhere-soil"}), echo=lambda s: None)
+    # another base is another training: every shape is fine-tuned again, none is kept
+    shutil.copytree(experts, root / "experts-2", dirs_exist_ok=True)
+    log, trained[:] = [], []
+    rt.retrain(SITE, **(kw | {"base": root / "experts-2"}), echo=log.append)
+    assert any("training settings changed (base)" in s for s in log), log
+    assert trained == list(domain.SHAPES)
+    assert not any("fine-tuned before" in s for s in log), log
     # a base of the soil being retrained is refused: the run would register over it
     with pytest.raises(InputError, match="model of soil 'example-site' itself"):
         rt.retrain(SITE, **(kw | {"base": target}), echo=lambda s: None)
