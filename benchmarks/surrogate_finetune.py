@@ -2,7 +2,8 @@
 site's surrogate trained from fresh weights and against ducarne2017's networks as they are.
 
 Run: python benchmarks/surrogate_finetune.py [--data data/retrain/example-site/dataset]
-         [--base data/models/ducarne2017] [--scratch-epochs 600] [--out FILE.json]
+         [--base data/models/ducarne2017] [--scratch-epochs 600] [--subsets 1000,2000]
+         [--out FILE.json]
 
 On the site's test split (the split of seed 0, as ``surrogate retrain`` has it), each row
 prints the overall median, the worst median and the worst p95 of the relative error over
@@ -14,7 +15,11 @@ the 184 outputs, and the training's wall time:
   the cosine schedule;
 - "fine-tuned": each shape's checkpoint continued on its shape's rows with
   ``surrogate.config.finetune_config`` (what ``surrogate retrain --base`` trains), the
-  ensemble per shape's prediction without correction.
+  ensemble per shape's prediction without correction;
+- "fine-tuned, first N" (``--subsets``): the same on the first N scenarios of the set only
+  (a Sobol design's first N are a design of their own; their training and validation rows
+  are the full set's among them), scored on the same test rows as the others: how many
+  scenarios a new site needs.
 """
 
 from __future__ import annotations
@@ -43,8 +48,14 @@ def main() -> None:
     p.add_argument("--data", default="data/retrain/example-site/dataset")
     p.add_argument("--base", default="data/models/ducarne2017")
     p.add_argument("--scratch-epochs", type=int, default=600)
+    p.add_argument("--subsets", default="",
+                   help="comma-separated N: also fine-tune on the first N scenarios only")
     p.add_argument("--out", default=None, help="write the figures as JSON here")
     args = p.parse_args()
+    try:
+        subsets = [int(v) for v in args.subsets.split(",") if v.strip()]
+    except ValueError:
+        p.error(f"--subsets = {args.subsets!r}: give whole numbers separated by commas")
 
     import torch
 
@@ -69,7 +80,7 @@ def main() -> None:
     def report(name: str, value: np.ndarray, seconds: float) -> None:
         r = scores(y[te], value) | {"seconds": seconds}
         out["rows"][name] = r
-        print(f"{name:>14}: median {100 * r['overall_median']:.2f} %, worst median "
+        print(f"{name:>22}: median {100 * r['overall_median']:.2f} %, worst median "
               f"{100 * r['worst_median']:.2f} %, worst p95 {100 * r['worst_p95']:.2f} %, "
               f"cells at the targets {r['cells_median']} / {r['cells_p95']} of 184 "
               f"[{seconds:.0f} s]", flush=True)
@@ -89,12 +100,20 @@ def main() -> None:
         base[sh].correction = None    # the networks alone, as the fine-tuning starts
     report("base as it is", by_shape(base), 0.0)
 
+    def fine_tuned(rows) -> dict:
+        return {sh: train(rows, finetune_config(read_meta(d)["train_config"], str(d)))[0]
+                for sh, d in shape_dirs.items()}
+
     t0 = time.perf_counter()
-    tuned = {}
-    for sh, d in shape_dirs.items():
-        cfg = finetune_config(read_meta(d)["train_config"], str(d))
-        tuned[sh], _ = train(df, cfg)
-    report("fine-tuned", by_shape(tuned), time.perf_counter() - t0)
+    report("fine-tuned", by_shape(fine_tuned(df)), time.perf_counter() - t0)
+    for n in subsets:
+        first = df[df["scenario_index"] < n]
+        if len(first) < 100 or len(first) >= len(df):
+            p.error(f"--subsets: {n} gives {len(first)} of the set's {len(df)} scenarios; "
+                    "allowed: at least 100 and fewer than all")
+        t0 = time.perf_counter()
+        report(f"fine-tuned, first {n}", by_shape(fine_tuned(first)),
+               time.perf_counter() - t0)
 
     first = read_meta(shape_dirs[domain.SHAPES[0]])["train_config"]
     recipe = dataclasses.replace(

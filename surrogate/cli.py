@@ -494,8 +494,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--base", default="ducarne2017", metavar="MODEL",
                    help="a model of another soil (soil id or checkpoint directory) whose "
                    "networks are fine-tuned on the new set (ducarne2017; its architecture "
-                   "is kept, --epochs, --lr, --batch-size and --threads apply); none: train "
-                   "from fresh weights with the training flags")
+                   "is kept, --epochs, --lr, --batch-size, --threads and --max-minutes "
+                   "apply); none: train from fresh weights with the training flags")
     _add_generation(p)
     _add_training(p)
     p.set_defaults(func=cmd_retrain)

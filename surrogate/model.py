@@ -382,8 +382,10 @@ def save_checkpoint(model: Ensemble, out_dir: str | Path, meta: dict, *,
             from safetensors.torch import save_file
 
             fname = SAFETENSORS_FILE
-            save_file(state, str(tmp / fname), metadata={"format": FORMAT,
-                                                         "format_version": str(FORMAT_VERSION)})
+            # one metadata entry: safetensors writes its metadata in a random order
+            # (safetensors/safetensors#584), so two entries would make the same weights
+            # two files of different SHA-256 (the version is meta.json's)
+            save_file(state, str(tmp / fname), metadata={"format": FORMAT})
         else:
             fname = TORCH_FILE
             torch.save(state, tmp / fname)

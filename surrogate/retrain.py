@@ -213,7 +213,7 @@ def base_configs(base: Path, template: TrainConfig) -> dict[str | None, TrainCon
     """The fine-tuning configurations of a base model (a checkpoint directory): {None:
     config} for a model of all shapes, {shape: config} for an ensemble per shape (each
     shape's checkpoint continued), each from :func:`surrogate.config.finetune_config` with
-    the epochs, lr, batch size, threads and split seed of ``template``."""
+    the epochs, lr, batch size, threads, split seed and wall-time cap of ``template``."""
     from surrogate.config import finetune_config
     from surrogate.experts import KEY, _safe_subdir
     from surrogate.model import read_meta
@@ -227,9 +227,11 @@ def base_configs(base: Path, template: TrainConfig) -> dict[str | None, TrainCon
         if "train_config" not in m:
             raise InputError(f"--base {str(base)!r}: {d / 'meta.json'} records no "
                              "train_config, so its training cannot be continued")
-        out[shape] = finetune_config(m["train_config"], str(d), epochs=template.max_epochs,
-                                     lr=template.lr, batch_size=template.batch_size,
-                                     threads=template.threads, seed=template.seed)
+        out[shape] = replace(
+            finetune_config(m["train_config"], str(d), epochs=template.max_epochs,
+                            lr=template.lr, batch_size=template.batch_size,
+                            threads=template.threads, seed=template.seed),
+            max_seconds=template.max_seconds)
     return out
 
 

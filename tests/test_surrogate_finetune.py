@@ -112,7 +112,7 @@ def test_retrain_fine_tunes_each_shape_resumes_and_registers(base, tmp_path, mon
         (Path(out_dir) / "green.npz").write_bytes(b"stub")
 
     monkeypatch.setattr(rt, "_compute_green", fake_green)
-    template = TrainConfig(max_epochs=4, batch_size=32)
+    template = TrainConfig(max_epochs=4, batch_size=32, max_seconds=600.0)
     kw = dict(n=120, seed=1, jobs=1, config=template, runner=ToyRunner("wave"),
               progress=False, base=experts)
     # (the train stage imports train_dir when it runs)
@@ -148,6 +148,7 @@ def test_retrain_fine_tunes_each_shape_resumes_and_registers(base, tmp_path, mon
         assert m["init_from"]["weights_sha256"] == json.loads(
             (d / "meta.json").read_text())["weights"]["sha256"]
         assert m["soil"] == "example-site" and m["train_config"]["max_epochs"] == 4
+        assert m["train_config"]["max_seconds"] == 600.0   # the template's cap goes on
         assert m["train_config"]["hidden"] == list(TINY.hidden)   # the base's architecture
     assert model.gate is not None
     params = json.loads((work / "retrain.json").read_text())

@@ -845,6 +845,19 @@ def test_refuses_truncated_and_foreign_files(checkpoint, tmp_path):
         load_checkpoint(checkpoint)
 
 
+def test_the_same_weights_are_the_same_safetensors_file(trained, tmp_path):
+    """Saved again, the same weights give the same bytes, so the SHA-256 that meta.json
+    (and a fine-tuning's ``init_from``) records names the weights. safetensors writes
+    its metadata in a random order (safetensors/safetensors#584): with the two entries
+    written before, about half of the saves differed."""
+    pytest.importorskip("safetensors")
+    df, model, meta = trained
+    digests = {json.loads((save_checkpoint(model.ensemble, tmp_path / f"m{i}", meta,
+                                           weights_format="safetensors") / META_FILE
+                           ).read_text())["weights"]["sha256"] for i in range(8)}
+    assert len(digests) == 1
+
+
 def test_refuses_bad_safetensors(trained, tmp_path):
     pytest.importorskip("safetensors")
     _, model, meta = trained
