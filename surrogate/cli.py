@@ -349,9 +349,11 @@ def cmd_retrain(args) -> int:
         given = [flag for key, flag in _ARCHITECTURE_FLAGS.items()
                  if getattr(config, key) != getattr(d, key)]
         if given:
-            raise InputError(f"{', '.join(given)}: retrain --base {base} fine-tunes the base "
-                             "model's networks, whose architecture and loss are its own; "
-                             "give --base none to train from fresh weights with these")
+            raise InputError(f"{', '.join(given)}: not used by retrain --base {base}, which "
+                             "fine-tunes the base model's networks with their own "
+                             "architecture and loss and keeps each member's best epoch of "
+                             "--epochs; give --base none to train from fresh weights with "
+                             "these")
     retrain(args.soil, work=args.work, n=args.n, seed=args.seed, jobs=args.jobs,
             backend=args.backend, scheduler=args.scheduler, config=config,
             runner=_runner(args.runner), progress=not args.quiet, restart=args.restart,

@@ -174,7 +174,7 @@ def test_cli_retrain_base_refuses_architecture_flags(base, capsys):
     assert main(["retrain", "--soil", str(SITE), "--base", str(experts), "--hidden", "8,8",
                  "--members", "2"]) == 2
     err = capsys.readouterr().err
-    assert "--hidden, --members: retrain --base" in err and "--base none" in err
+    assert "--hidden, --members: not used by retrain --base" in err and "--base none" in err
 
 
 def test_finetune_config_keeps_the_architecture_and_checks_its_settings(base):
