@@ -192,7 +192,10 @@ def cmd_dataset(args) -> int:
 def cmd_train(args) -> int:
     from surrogate.train import epoch_bar, state_epoch, train_dir, training_state_path
 
-    config = _train_config(args)
+    if args.init_from is None:
+        config = _train_config(args)
+    else:
+        config = _fine_tuning_config(args)
     state = training_state_path(args.out)
 
     def resuming(done: int) -> None:   # once the state's settings and rows are checked
@@ -330,7 +333,8 @@ def cmd_correct(args) -> int:
     return 0
 
 
-# the training flags a fine-tuning takes from its base model (retrain --base)
+# the training flags a fine-tuning takes from its base model (retrain --base, train
+# --init-from)
 _ARCHITECTURE_FLAGS = {"hidden": "--hidden", "n_members": "--members",
                        "features": "--features", "outputs": "--outputs", "heads": "--heads",
                        "trunk_layers": "--trunk-layers", "loss": "--loss",
@@ -338,22 +342,54 @@ _ARCHITECTURE_FLAGS = {"hidden": "--hidden", "n_members": "--members",
                        "patience": "--patience", "init_seed": "--init-seed"}
 
 
-def cmd_retrain(args) -> int:
+def _refuse_architecture_flags(config, how: str, way_out: str) -> None:
+    """Refuse training flags a fine-tuning (``how``) does not use: they differ from the
+    defaults in ``config``, the TrainConfig of the flags."""
     from surrogate.config import TrainConfig
+
+    d = TrainConfig()
+    given = [flag for key, flag in _ARCHITECTURE_FLAGS.items()
+             if getattr(config, key) != getattr(d, key)]
+    if given:
+        raise InputError(f"{', '.join(given)}: not used by {how}, which fine-tunes the base "
+                         "model's networks with their own architecture and loss and keeps "
+                         f"each member's best epoch of --epochs; {way_out}")
+
+
+def _fine_tuning_config(args):
+    """``surrogate train --init-from CKPT``: the TrainConfig that continues CKPT on --data
+    (surrogate.config.finetune_config, with the flags' epochs, lr, batch size, threads,
+    split seed and time cap)."""
+    from dataclasses import replace
+
+    from surrogate.config import finetune_config
+    from surrogate.model import read_meta
+
+    flags = _train_config(args, fine_tuning=True)
+    _refuse_architecture_flags(flags, f"train --init-from {args.init_from}",
+                               "leave out --init-from to train from fresh weights with these")
+    meta = read_meta(args.init_from)   # one checkpoint (of an ensemble per shape, a shape's)
+    if "train_config" not in meta:
+        raise InputError(f"--init-from {str(args.init_from)!r} records no train_config, so "
+                         "its training cannot be continued")
+    shape = meta["train_config"].get("shape")
+    if args.shape is not None and args.shape != shape:
+        raise InputError(f"--shape {args.shape}: --init-from {str(args.init_from)!r} was "
+                         f"trained on {shape or 'all shapes'}, and its training goes on there")
+    config = finetune_config(meta["train_config"], str(args.init_from), epochs=flags.max_epochs,
+                             lr=flags.lr, batch_size=flags.batch_size, threads=flags.threads,
+                             seed=flags.seed)
+    return replace(config, max_seconds=flags.max_seconds)
+
+
+def cmd_retrain(args) -> int:
     from surrogate.retrain import retrain
 
     base = None if args.base.lower() == "none" else args.base
     config = _train_config(args, fine_tuning=base is not None)
     if base is not None:
-        d = TrainConfig()
-        given = [flag for key, flag in _ARCHITECTURE_FLAGS.items()
-                 if getattr(config, key) != getattr(d, key)]
-        if given:
-            raise InputError(f"{', '.join(given)}: not used by retrain --base {base}, which "
-                             "fine-tunes the base model's networks with their own "
-                             "architecture and loss and keeps each member's best epoch of "
-                             "--epochs; give --base none to train from fresh weights with "
-                             "these")
+        _refuse_architecture_flags(config, f"retrain --base {base}",
+                                   "give --base none to train from fresh weights with these")
     retrain(args.soil, work=args.work, n=args.n, seed=args.seed, jobs=args.jobs,
             backend=args.backend, scheduler=args.scheduler, config=config,
             runner=_runner(args.runner), progress=not args.quiet, restart=args.restart,
@@ -398,6 +434,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="train on the scenarios of this hump shape only (their split as in "
                    "the whole set): the members of one shape, for surrogate experts "
                    "(default: all shapes)")
+    p.add_argument("--init-from", type=Path, default=None, metavar="CKPT",
+                   help="fine-tune this checkpoint (a model of another soil; for an "
+                   "ensemble per shape, one shape's sub-directory) on --data: its "
+                   "architecture, loss and shape are kept, --epochs, --lr and --batch-size "
+                   "default to the fine-tuning's (default: fresh weights)")
     _add_training(p)
     p.set_defaults(func=cmd_train)
 

@@ -8,6 +8,7 @@ records where it started from."""
 from __future__ import annotations
 
 import json
+import re
 import shutil
 from dataclasses import replace
 from pathlib import Path
@@ -187,3 +188,24 @@ def test_finetune_config_keeps_the_architecture_and_checks_its_settings(base):
         finetune_config(meta["train_config"], str(dirs[2]), epochs=0)
     with pytest.raises(InputError, match="lr"):
         finetune_config(meta["train_config"], str(dirs[2]), lr=-1)
+
+
+def test_cli_train_init_from_fine_tunes_one_checkpoint(base, tmp_path, capsys):
+    _, dirs, experts, site = base
+    out = tmp_path / "tuned"
+    flags = ["train", "--data", str(site), "--out", str(out), "--quiet"]
+    assert main([*flags, "--init-from", str(dirs[1]), "--epochs", "2"]) == 0
+    meta = json.loads((out / "meta.json").read_text())
+    assert meta["init_from"]["path"] == str(dirs[1])
+    assert meta["train_config"]["shape"] == "half-sine"          # the base's shape
+    assert (meta["train_config"]["max_epochs"], meta["train_config"]["lr"],
+            meta["train_config"]["batch_size"]) == (2, 1e-3, 64)  # the fine-tuning's lr, batch
+    assert meta["train_config"]["hidden"] == list(TINY.hidden)
+    capsys.readouterr()
+    for extra, match in ((["--hidden", "8,8"], "--hidden: not used by train --init-from"),
+                         (["--shape", "watts"], "--shape watts: .*trained on half-sine"),
+                         ([], None)):
+        init = str(experts) if match is None else str(dirs[1])
+        assert main([*flags, "--init-from", init, "--epochs", "2", *extra]) == 2
+        err = capsys.readouterr().err
+        assert re.search(match or "ensemble per hump shape.*one of its shapes' sub-dir", err), err
