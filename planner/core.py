@@ -152,7 +152,8 @@ def missing_green_message(info: SoilInfo, repo_root: Path | None = None) -> str:
             f"for it (expected `green/{info.id}/green.npz` in the data directory). The Green's "
             "functions are one finite-element run per soil, computed once; the same command "
             "then generates the training set and trains and registers the surrogate. "
-            f"For this soil {where}; run (about an hour on this machine):\n\n"
+            f"For this soil {where}; run (10-30 min on a 2-core machine, longer for very "
+            "soft soils):\n\n"
             f"```\n{retrain_command(info, repo_root)}\n```")
 
 
