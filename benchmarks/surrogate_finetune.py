@@ -25,7 +25,6 @@ the 184 outputs, and the training's wall time:
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import time
 from pathlib import Path
@@ -60,7 +59,7 @@ def main() -> None:
     import torch
 
     from surrogate import domain
-    from surrogate.config import TrainConfig, finetune_config
+    from surrogate.config import TrainConfig, finetune_config, recipe_of
     from surrogate.dataset import arrays, load_dataset, write_json
     from surrogate.experts import KEY
     from surrogate.model import read_meta
@@ -116,10 +115,8 @@ def main() -> None:
                time.perf_counter() - t0)
 
     first = read_meta(shape_dirs[domain.SHAPES[0]])["train_config"]
-    recipe = dataclasses.replace(
-        finetune_config(first, "unused"), init_from=None, shape=None, lr=TrainConfig().lr,
-        batch_size=TrainConfig().batch_size, max_epochs=args.scratch_epochs,
-        patience=args.scratch_epochs)
+    recipe = TrainConfig(**(recipe_of(first) | {"shape": None}),
+                         max_epochs=args.scratch_epochs, patience=args.scratch_epochs)
     t0 = time.perf_counter()
     fresh, _ = train(df, recipe)
     report("fresh weights", fresh.predict_arrays(s[te], c[te]).value_m_s,

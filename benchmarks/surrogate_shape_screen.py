@@ -133,14 +133,10 @@ def _widen_last_head(ens, factor: int):
 
 
 def _set_last_head(ens, w, bias) -> None:
-    ens.head_weights[-1] = _parameter(w.flatten(-2))
-    ens.head_biases[-1] = _parameter(bias.flatten(-2))
-
-
-def _parameter(t):
     from torch import nn
 
-    return nn.Parameter(t.contiguous())
+    ens.head_weights[-1] = nn.Parameter(w.flatten(-2).contiguous())
+    ens.head_biases[-1] = nn.Parameter(bias.flatten(-2).contiguous())
 
 
 def _raw_heads(ens, x):

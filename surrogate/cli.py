@@ -137,16 +137,20 @@ def _train_config(args, *, fine_tuning: bool = False):
     )
 
     d = TrainConfig()
-    for key, value in (("epochs", FINETUNE_EPOCHS if fine_tuning else d.max_epochs),
-                       ("lr", FINETUNE_LR if fine_tuning else d.lr),
-                       ("batch_size", FINETUNE_BATCH_SIZE if fine_tuning else d.batch_size)):
-        if getattr(args, key) is None:
-            setattr(args, key, value)
+
+    def given(value, default, fine_tuning_default):   # a flag left out: its default
+        if value is not None:
+            return value
+        return fine_tuning_default if fine_tuning else default
+
+    epochs = given(args.epochs, d.max_epochs, FINETUNE_EPOCHS)
+    lr = given(args.lr, d.lr, FINETUNE_LR)
+    batch_size = given(args.batch_size, d.batch_size, FINETUNE_BATCH_SIZE)
     check_range("--members", args.members, 1, 100, "(-)")
-    check_range("--epochs", args.epochs, 1, 1e7, "epochs")
+    check_range("--epochs", epochs, 1, 1e7, "epochs")
     check_range("--patience", args.patience, 1, 1e7, "epochs")
-    check_range("--batch-size", args.batch_size, 1, 1e6, "rows")
-    check_range("--lr", args.lr, 0, 1, "(-)", lo_open=True)
+    check_range("--batch-size", batch_size, 1, 1e6, "rows")
+    check_range("--lr", lr, 0, 1, "(-)", lo_open=True)
     check_range("--threads", args.threads, 1, 256, "threads")
     tail = {}
     for flag, key, value, (lo, hi, lo_open) in (
@@ -159,8 +163,8 @@ def _train_config(args, *, fine_tuning: bool = False):
             raise InputError(f"{flag} = {value:g} is given with --loss {args.loss}; it is "
                              "used by --loss l1-tail only")
         tail[key] = check_range(flag, value, lo, hi, "(-)", lo_open=lo_open)
-    return TrainConfig(hidden=args.hidden, n_members=args.members, max_epochs=args.epochs,
-                       patience=args.patience, batch_size=args.batch_size, lr=args.lr,
+    return TrainConfig(hidden=args.hidden, n_members=args.members, max_epochs=epochs,
+                       patience=args.patience, batch_size=batch_size, lr=lr,
                        loss=args.loss, **tail, features=args.features,
                        outputs=args.outputs,
                        heads=args.heads, trunk_layers=args.trunk_layers,

@@ -191,6 +191,17 @@ FINETUNE_LR = 1e-3
 FINETUNE_BATCH_SIZE = 64
 
 
+# what a recorded train_config fixes of its network: architecture, features, outputs,
+# heads, loss and shape (a fine-tuning keeps them; the schedule and the split are its own)
+RECIPE_KEYS = ("hidden", "n_members", "activation", "loss", "tail_fraction", "tail_weight",
+               "features", "outputs", "heads", "trunk_layers", "shape")
+
+
+def recipe_of(train_config: dict) -> dict:
+    """The :data:`RECIPE_KEYS` a meta.json ``train_config`` records (TrainConfig keywords)."""
+    return {k: train_config[k] for k in RECIPE_KEYS if k in train_config}
+
+
 def finetune_config(base_train_config: dict, init_from: str, *,
                     epochs: int = FINETUNE_EPOCHS, lr: float = FINETUNE_LR,
                     batch_size: int = FINETUNE_BATCH_SIZE, threads: int | None = 1,
@@ -201,11 +212,9 @@ def finetune_config(base_train_config: dict, init_from: str, *,
     ``epochs`` from ``lr``, early stopping only by keeping each member's best validation
     epoch (patience = epochs); the split of ``seed`` (the new set's split, as a training
     from scratch would have it); the default spread and interval settings."""
-    keep = ("hidden", "n_members", "activation", "loss", "tail_fraction", "tail_weight",
-            "features", "outputs", "heads", "trunk_layers", "shape")
-    given = {k: base_train_config[k] for k in keep if k in base_train_config}
     check_range("epochs", epochs, 1, 1e7, "epochs")
     check_range("lr", lr, 0, 1, "(-)", lo_open=True)
-    return TrainConfig(**given, max_epochs=int(epochs), patience=int(epochs), lr=float(lr),
+    return TrainConfig(**recipe_of(base_train_config), max_epochs=int(epochs),
+                       patience=int(epochs), lr=float(lr),
                        batch_size=int(batch_size), threads=threads, seed=int(seed),
                        init_from=str(init_from))
