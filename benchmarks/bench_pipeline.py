@@ -3,7 +3,9 @@ FE run of the same scenario on the same mesh.
 
 Run: python benchmarks/bench_pipeline.py [--repeat N] [--direct] [--soil ducarne2017]
 Prints the median wall time of ``highfi.run`` (vehicle model included; Green's function
-loaded and its spectrum cached by a warm-up call) and its parts. With ``--direct`` it also
+loaded and its spectrum cached by a warm-up call) and its parts, for a new hump (the tyre's
+effective-profile cache cleared before each call) and for the same hump at another speed
+(the profiles reused, as when a user changes only the speed). With ``--direct`` it also
 runs the direct moving-load FE reference once (tens of minutes on the production mesh) and
 prints the speed-up and the PPV agreement.
 Targets (issue 4): <= 0.3 s per scenario; >= 1000x faster than the direct run.
@@ -30,6 +32,15 @@ from highfi.pipeline import (
 )
 from highfi.road import Hump
 from highfi.scenario import Scenario
+from highfi.tyre import effective_profile
+
+
+def cold(fn):
+    """``fn`` with the effective-profile cache cleared first: what a new hump costs."""
+    def call():
+        effective_profile.cache_clear()
+        return fn()
+    return call
 
 
 def main() -> None:
@@ -43,9 +54,12 @@ def main() -> None:
     t0 = time.perf_counter()
     gf = get_green(args.soil)
     t_load = time.perf_counter() - t0
-    t_run = median_time(lambda: run(s), args.repeat)  # its warm-up caches the kernel spectrum
+    t_run = median_time(cold(lambda: run(s)), args.repeat)  # warm-up caches the kernel spectrum
+    speeds = iter(np.tile([25.0, 35.0], args.repeat + 1) / 3.6)   # the same hump, other speeds
+    t_run_speed = median_time(lambda: run(Scenario(s.hump, next(speeds), soil=args.soil)),
+                              args.repeat)
     loads = scenario_loads(s, gf)
-    t_vehicle = median_time(lambda: scenario_loads(s, gf), args.repeat)
+    t_vehicle = median_time(cold(lambda: scenario_loads(s, gf)), args.repeat)
     half = gf.meta["spec"]["mesh"]["x_range_m"][1]
     forces = tapered_axle_forces(loads.x_m, loads.force_n, half, gf.taper_m)
     f_cut = F_CUT_FACTOR * gf.f_max_hz
@@ -56,13 +70,16 @@ def main() -> None:
                                                    gf.dt_s, gf.f_max_hz))
 
     t_ind = median_time(post, args.repeat)
-    out = {"green_file_load_s": t_load, "run_median_s": t_run, "vehicle_median_s": t_vehicle,
+    out = {"green_file_load_s": t_load, "run_median_s": t_run,
+           "run_same_hump_other_speed_median_s": t_run_speed, "vehicle_median_s": t_vehicle,
            "superposition_median_s": t_sup, "indicators_median_s": t_ind,
            "n_samples": int(loads.t_s.size), "dt_s": gf.dt_s, "n_dofs": gf.meta["n_dofs"]}
     print(f"Green's function ({gf.meta['n_dofs']} DOF mesh) loaded in {t_load:.2f} s")
     print(f"run(scenario), median of {args.repeat}: {t_run * 1e3:.0f} ms"
           f"  (vehicle {t_vehicle * 1e3:.0f} ms, superposition {t_sup * 1e3:.0f} ms,"
           f" filters+indicators {t_ind * 1e3:.0f} ms; {loads.t_s.size} samples)")
+    print(f"run(scenario), same hump at 25 / 35 km/h (tyre profiles reused), median of "
+          f"{args.repeat}: {t_run_speed * 1e3:.0f} ms")
     if args.direct:
         t0 = time.perf_counter()
         d = run(s, "direct")

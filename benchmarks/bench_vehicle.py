@@ -2,7 +2,8 @@
 
 Run: python benchmarks/bench_vehicle.py [--repeat N]
 Prints the median wall time of ``simulate`` (tyre effective profile included, nothing
-cached between runs) and of its two parts. Target (issue 2): well under 0.2 s.
+cached between runs: the profile cache is cleared before each call) and of its two parts.
+Target (issue 2): well under 0.2 s.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from highfi.vehicle import VOLVO_FL6, simulate
 
 
 def profiles(hump: Hump, contact: str) -> None:
+    effective_profile.cache_clear()
     for axle, p0 in zip(VOLVO_FL6.axles, VOLVO_FL6.static_axle_loads_n, strict=True):
         effective_profile(hump, axle.tyre_radius_m, p0 / axle.tyre_stiffness_n_m, contact)
 
@@ -31,8 +33,8 @@ def main() -> None:
                                       ("watts", 30, "radial"), ("watts", 60, "radial"),
                                       ("flat-top", 30, "point")]:
         hump = Hump.default(shape)
-        t_sim = median_time(partial(simulate, VOLVO_FL6, hump, speed_kmh / 3.6, contact=contact),
-                      args.repeat)
+        sim = partial(simulate, VOLVO_FL6, hump, speed_kmh / 3.6, contact=contact)
+        t_sim = median_time(lambda sim=sim: (effective_profile.cache_clear(), sim()), args.repeat)
         t_prof = median_time(partial(profiles, hump, contact), args.repeat)
         label = f"{shape} {speed_kmh} km/h {contact}"
         print(f"{label:<34} {1e3 * t_sim:14.1f} {1e3 * t_prof:19.1f}")

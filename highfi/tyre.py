@@ -21,10 +21,18 @@ over an obstacle. Point contact uses w(x) = z_road(x).
 The radial spring density only sets the contact length; it is chosen so that the
 radial-spring tyre has the static deflection d0 = F_static / k_t on a flat road. The
 contact length on a flat road is then 2 sqrt(2 R d0 - d0^2) (chord of the deflected arc).
+
+The radial profile costs 20-110 ms (the Newton iterations over every wheel position), and
+it does not depend on the speed: :func:`effective_profile` keeps the last
+:data:`PROFILE_CACHE_SIZE` profiles (each a few hundred KB at most), so the next crossing
+of the same hump by the same tyre, at another speed, reuses it. A cached profile's arrays
+are read-only, and it is the very object the first call returned, so the numbers are the
+same bit for bit.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -36,6 +44,7 @@ from highfi.road import Hump
 CONTACT_MODELS = ("radial", "point")
 N_SPRINGS = 361  # springs over the lower half circumference, 0.5 degree (4.4 mm at R = 0.5 m)
 ROW_BLOCK = 128  # wheel positions per block of (positions, springs) arrays: they stay in cache
+PROFILE_CACHE_SIZE = 32  # effective profiles kept (per process): hump, tyre, contact, grid
 
 
 @dataclass(frozen=True)
@@ -126,6 +135,13 @@ def _force_residual_and_slope(x_c: np.ndarray, z_c: np.ndarray, radius_m: float,
     return resid, slope
 
 
+def _read_only(profile: EffectiveProfile) -> EffectiveProfile:
+    for a in (profile.x_m, profile.w_m, profile.dw_dx):
+        a.flags.writeable = False
+    return profile
+
+
+@functools.lru_cache(maxsize=PROFILE_CACHE_SIZE)
 def effective_profile(
     hump: Hump,
     radius_m: float,
@@ -138,6 +154,8 @@ def effective_profile(
     For ``contact="radial"`` the wheel centre height is found, at every x_c of a uniform
     grid of spacing ``dx_m``, such that the radial-spring force equals the static load;
     for ``"point"`` w is the road height under the wheel centre.
+
+    Cached (module docstring): the same arguments give the same, read-only, profile.
     """
     check_choice("contact", contact, CONTACT_MODELS)
     R = check_range("tyre radius", radius_m, 0.1, 2.0, "m")
@@ -158,7 +176,7 @@ def effective_profile(
     if contact == "point":  # cheap: a 1 mm grid keeps kinks sharp
         x = np.arange(x0 - dx_m, x1 + dx_m, min(dx_m, 0.001))
         w = hump.z(x)
-        return EffectiveProfile(x, w, np.gradient(w, x), contact)
+        return _read_only(EffectiveProfile(x, w, np.gradient(w, x), contact))
 
     flat = radial_deflections([0.0], [R - d0], R, lambda xx: 0 * xx, max_angle_rad=theta_max)
     target = _vertical_force_shape(flat, theta_max)
@@ -183,4 +201,4 @@ def effective_profile(
             break
     w = z - (R - d0)
     w[np.abs(w) < 1e-12] = 0.0
-    return EffectiveProfile(x, w, np.gradient(w, x), contact)
+    return _read_only(EffectiveProfile(x, w, np.gradient(w, x), contact))

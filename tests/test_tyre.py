@@ -96,13 +96,41 @@ def test_bad_contact_model():
 def test_blocked_newton_equals_one_block(shape, monkeypatch):
     """The Newton iteration works on blocks of ROW_BLOCK wheel positions (for the cache);
     every operation is row by row, so the profile must be bit for bit that of one block
-    holding every position, here with blocks that do not divide the grid."""
+    holding every position, here with blocks that do not divide the grid (each computed
+    afresh: the profile cache is cleared before each)."""
     import highfi.tyre as tyre
 
     hump = Hump(shape, 0.12, 3.3)
     monkeypatch.setattr(tyre, "ROW_BLOCK", 37)
+    effective_profile.cache_clear()
     blocked = effective_profile(hump, 0.5, 0.03)
     monkeypatch.setattr(tyre, "ROW_BLOCK", 10**9)
+    effective_profile.cache_clear()
     whole = effective_profile(hump, 0.5, 0.03)
+    assert whole is not blocked
     assert blocked.x_m.size > 10 * 37
     assert np.array_equal(blocked.w_m, whole.w_m) and np.array_equal(blocked.dw_dx, whole.dw_dx)
+
+
+@pytest.mark.parametrize("contact", ["radial", "point"])
+def test_a_cached_profile_is_the_one_computed_afresh(contact):
+    """effective_profile keeps its last profiles: the same arguments give the same object,
+    read-only, with the numbers of a fresh computation; another deflection (another tyre
+    factor) or another hump gives another profile."""
+    hump = Hump("half-sine", 0.09, 4.1)
+    effective_profile.cache_clear()
+    first = effective_profile(hump, R, D0, contact)
+    again = effective_profile(Hump("half-sine", 0.09, 4.1), R, D0, contact)
+    assert again is first
+    with pytest.raises(ValueError, match="read-only"):
+        first.w_m[0] = 1.0
+    effective_profile.cache_clear()
+    fresh = effective_profile(hump, R, D0, contact)
+    assert fresh is not first
+    for a, b in ((first.x_m, fresh.x_m), (first.w_m, fresh.w_m), (first.dw_dx, fresh.dw_dx)):
+        assert np.array_equal(a, b)
+    stiffer = effective_profile(hump, R, D0 / 2, contact)
+    lower = effective_profile(Hump("half-sine", 0.08, 4.1), R, D0, contact)
+    if contact == "radial":   # the point contact's profile is the road's, whatever the tyre
+        assert not np.array_equal(stiffer.w_m, fresh.w_m)
+    assert lower.w_m.max() < fresh.w_m.max()
