@@ -236,10 +236,21 @@ def cmd_train(args) -> int:
     return 0
 
 
+SCENARIO_FLAGS = ("shape", "height_mm", "length_m", "profile_csv", "speed_kmh", "tyre_factor",
+                  "vehicle", "contact")
+
+
 def cmd_predict(args) -> int:
     from highfi.cli_loads import hump_from_args
     from highfi.scenario import Scenario
     from surrogate.predict import interval_suffix, load_model
+
+    if args.scenarios_csv is not None:
+        return _predict_many(args)
+    if args.out is not None or args.surrogate_only:
+        flag = "--out" if args.out is not None else "--surrogate-only"
+        raise InputError(f"{flag} goes with --scenarios-csv (many scenarios); for one "
+                         "scenario, --json prints its result document")
 
     speed_kmh = check_range("--speed-kmh", args.speed_kmh, 1.8, 144.0, "km/h")
     tyre = check_range("--tyre-factor", args.tyre_factor, 0.1, 20.0, "(-)")
@@ -281,6 +292,64 @@ def cmd_predict(args) -> int:
                   f"{f'{k / b:.4g}-{k * b:.4g}':>24}")
     print(f"in_domain: {str(doc['in_domain']).lower()}")
     return 0
+
+
+def _predict_many(args) -> int:
+    """``surrogate predict --scenarios-csv FILE``: every row, answered as the app answers
+    (surrogate.serve), written to --out (.csv: one row per scenario and distance; .json: a
+    list of result documents) or, without --out, printed as CSV."""
+    import time
+
+    from surrogate.predict import load_model
+    from surrogate.serve import read_scenarios_csv, results_table, serve
+
+    given = [f"--{k.replace('_', '-')}" for k in SCENARIO_FLAGS
+             if getattr(args, k) != args.scenario_defaults[k]]
+    if given:
+        raise InputError(f"{', '.join(given)}: the scenarios come from --scenarios-csv; put "
+                         "these values in its columns instead")
+    out = args.out
+    if out is not None and out.suffix not in (".csv", ".json"):
+        raise InputError(f"--out = {str(out)!r}: allowed suffixes .csv (a table) and .json "
+                         "(result documents)")
+    if out is not None and not out.parent.is_dir():
+        raise InputError(f"--out = {str(out)!r}: the directory {str(out.parent)!r} does not "
+                         "exist")
+    model = load_model(args.model if args.model is not None else args.soil)
+    scenarios = read_scenarios_csv(args.scenarios_csv, soil=model.soil)
+    checkpoint = None if out is None else out.with_name(out.name + ".partial.jsonl")
+    t0 = time.perf_counter()
+    results, pred = model.predict_with_arrays(scenarios)
+    answered = model.answered(pred)
+    if not args.surrogate_only:
+        results = serve(model, scenarios, checkpoint=checkpoint, progress=True)
+    n_full = sum(r.source != "surrogate" for r in results)
+    table = results_table(results, answered)
+    if out is None:
+        table.to_csv(sys.stdout, index=False)
+    elif out.suffix == ".csv":
+        _write_text(out, table.to_csv(index=False))
+    else:
+        _write_text(out, json.dumps([r.to_dict() for r in results], indent=1) + "\n")
+    if checkpoint is not None:
+        checkpoint.unlink(missing_ok=True)
+    n = len(scenarios)
+    what = ("" if args.surrogate_only else
+            f", {n_full} by the full solver (outside the surrogate's domain or accuracy gate)")
+    print(f"surrogate predict: {n} scenarios of soil {model.soil}: {n - n_full} answered by "
+          f"the surrogate{what}, in {time.perf_counter() - t0:.1f} s"
+          + ("" if out is None else f"; written to {out}"), file=sys.stderr)
+    if args.surrogate_only and not answered.all():
+        print(f"surrogate predict: note: for {int((~answered).sum())} of them the surrogate "
+              "may miss its accuracy target (column answered = False); without "
+              "--surrogate-only the full solver answers those", file=sys.stderr)
+    return 0
+
+
+def _write_text(path: Path, text: str) -> None:
+    from surrogate.dataset import _atomic_write_bytes
+
+    _atomic_write_bytes(path, lambda p: p.write_text(text, encoding="utf-8"))
 
 
 def cmd_evaluate(args) -> int:
@@ -448,13 +517,30 @@ def build_parser() -> argparse.ArgumentParser:
 
     from highfi.cli_loads import add_scenario_arguments
 
-    p = sub.add_parser("predict", help="indicators of one scenario from the surrogate")
+    p = sub.add_parser("predict", help="indicators of one scenario (or of a CSV file of "
+                       "them) from the surrogate")
     add_scenario_arguments(p)
+    scenario_defaults = {k: p.get_default(k) for k in SCENARIO_FLAGS}
     p.add_argument("--soil", default="ducarne2017", help="soil id (ducarne2017)")
     p.add_argument("--model", type=Path, default=None,
                    help="checkpoint directory (default: data/models/<soil>/)")
     p.add_argument("--json", action="store_true", help="print the result document (JSON)")
-    p.set_defaults(func=cmd_predict)
+    many = p.add_argument_group("many scenarios")
+    many.add_argument("--scenarios-csv", type=Path, default=None, metavar="FILE",
+                      help="a CSV file of scenarios, one per row: columns shape, height_mm, "
+                      "length_m, speed_kmh, tyre_factor (optional: vehicle, soil, contact); "
+                      "each is answered as the app answers it: by the surrogate, or by the "
+                      "full solver where the surrogate's domain or accuracy gate says so")
+    many.add_argument("--out", type=Path, default=None, metavar="FILE.csv|FILE.json",
+                      help="with --scenarios-csv: write here (.csv: one row per scenario "
+                      "and distance, in mm/s; .json: a list of result documents; default: "
+                      "CSV to stdout). Full-solver results are kept in FILE.partial.jsonl as "
+                      "they come, so an interrupted run, repeated, resumes")
+    many.add_argument("--surrogate-only", action="store_true",
+                      help="with --scenarios-csv: the surrogate answers every row (column "
+                      "answered says where its accuracy gate would have sent it to the full "
+                      "solver)")
+    p.set_defaults(func=cmd_predict, scenario_defaults=scenario_defaults)
 
     p = sub.add_parser("evaluate", help="test-split accuracy against baselines")
     p.add_argument("--model", type=Path, required=True, help="checkpoint directory")

@@ -1,0 +1,233 @@
+"""Many scenarios answered as the app answers one (surrogate/serve.py, ``surrogate predict
+--scenarios-csv``): the surrogate where its accuracy gate lets it and the full solver
+elsewhere, a run interrupted and resumed from its checkpoint gives what an uninterrupted one
+gives, a checkpoint of another solver is refused, and bad CSV input names line and column."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+
+from highfi.errors import InputError
+from highfi.pipeline import run
+from surrogate import load_model
+from surrogate.cli import main
+from surrogate.dataset import arrays, scenarios_from_arrays
+from surrogate.gate import gate_dir
+from surrogate.serve import (
+    FULL_SOLVER,
+    SURROGATE,
+    SolverStamp,
+    read_checkpoint,
+    read_scenarios_csv,
+    results_table,
+    serve,
+)
+from surrogate.toy import ToyRunner
+
+torch.set_num_threads(1)
+
+
+@pytest.fixture(scope="module")
+def gated(toy_checkpoint, tmp_path_factory):
+    """The toy checkpoint (tests/conftest.py) with an accuracy gate at loose targets, so
+    that it answers some toy scenarios and not others: (model directory, scenarios, which
+    of them it answers)."""
+    data, df, plain = toy_checkpoint
+    out = shutil.copytree(plain, tmp_path_factory.mktemp("serve") / "gated")
+    gate_dir(out, data, median_pct=20, p95_pct=40, echo=None)
+    model = load_model(out)
+    s, c, _ = arrays(df)
+    pick = np.arange(0, len(s), 20)   # 20 scenarios
+    scenarios = scenarios_from_arrays(s[pick], c[pick])
+    answered = model.answered(model.predict_arrays(s[pick], c[pick]))
+    assert answered.any() and not answered.all()
+    return out, scenarios, answered
+
+
+class Counting:
+    """The toy's own answer (its "full solver"), counting calls; raises KeyboardInterrupt
+    at call number ``stop_at`` (1-based) to stand for an interruption."""
+
+    def __init__(self, stop_at: int | None = None):
+        self.calls, self.stop_at = 0, stop_at
+
+    def __call__(self, scenario):
+        self.calls += 1
+        if self.stop_at is not None and self.calls == self.stop_at:
+            raise KeyboardInterrupt
+        return ToyRunner()(scenario)
+
+
+def _same(a, b) -> bool:
+    return (a.source == b.source and a.scenario == b.scenario
+            and all(np.array_equal(x[c], y[c]) for x, y in ((a.ppv_m_s, b.ppv_m_s),
+                                                              (a.kbf_max_m_s, b.kbf_max_m_s))
+                    for c in ("x", "y", "z", "max")))
+
+
+def test_served_is_the_surrogate_where_it_answers_and_the_solver_elsewhere(gated):
+    path, scenarios, answered = gated
+    model = load_model(path)
+    solver = Counting()
+    served = serve(model, scenarios, solver=solver, progress=False)
+    alone = model.predict(scenarios)
+    assert solver.calls == int((~answered).sum())
+    for r, a, yes, s in zip(served, alone, answered, scenarios, strict=True):
+        if yes:
+            assert r.source == SURROGATE and _same(r, a)
+        else:
+            truth = ToyRunner()(s)
+            assert _same(r, truth) and not _same(r, a)
+    # fallback=False is the surrogate's answer everywhere, and the solver is not called
+    assert all(_same(r, a) for r, a in zip(serve(model, scenarios, fallback=False,
+                                                solver=Counting(stop_at=1)), alone, strict=True))
+
+
+def test_an_interrupted_run_resumes_from_its_checkpoint(gated, tmp_path, monkeypatch,
+                                                        green_data_dir):
+    monkeypatch.setenv("HUMPVIB_DATA_DIR", str(green_data_dir))
+    path, scenarios, answered = gated
+    model = load_model(path)
+    n_full = int((~answered).sum())
+    assert n_full >= 3
+    whole = serve(model, scenarios, solver=Counting(), progress=False)
+    ck = tmp_path / "out.csv.partial.jsonl"
+    with pytest.raises(KeyboardInterrupt):
+        serve(model, scenarios, checkpoint=ck, solver=Counting(stop_at=3), progress=False)
+    lines = ck.read_text().splitlines()
+    assert len(lines) == 1 + 2   # the stamp, then the two results finished
+    # a kill -9 in the middle of a line: that line is lost, nothing else
+    with open(ck, "a") as fh:
+        fh.write(lines[-1][: len(lines[-1]) // 2])
+    assert len(read_checkpoint(ck, scenarios, SolverStamp.of(model.soil))) == 2
+    solver = Counting()
+    resumed = serve(model, scenarios, checkpoint=ck, solver=solver, progress=False)
+    assert solver.calls == n_full - 2
+    assert all(_same(a, b) for a, b in zip(resumed, whole, strict=True))
+    # the torn line did not swallow the next ones: every full-solver result is on file now
+    assert len(read_checkpoint(ck, scenarios, SolverStamp.of(model.soil))) == n_full
+    solver = Counting()
+    serve(model, scenarios, checkpoint=ck, solver=solver, progress=False)
+    assert solver.calls == 0
+    # another list: a line is used only for the very scenario it was computed for
+    again = serve(model, scenarios[::-1], checkpoint=ck, solver=Counting(), progress=False)
+    assert all(_same(a, b) for a, b in zip(again, whole[::-1], strict=True))
+    # a checkpoint of another solver is refused, not mixed in
+    head = json.loads(lines[0])
+    ck.write_text("\n".join([json.dumps(dict(head, code_version="0.0.1"))] + lines[1:]) + "\n")
+    with pytest.raises(InputError, match="code version 0.0.1"):
+        serve(model, scenarios, checkpoint=ck, solver=Counting(), progress=False)
+    ck.write_text("shape,height_mm\n")
+    with pytest.raises(InputError, match="not a checkpoint"):
+        serve(model, scenarios, checkpoint=ck, solver=Counting(), progress=False)
+
+
+def _csv(path, scenarios) -> None:
+    rows = [{k: d[k] for k in ("shape", "height_mm", "length_m", "speed_kmh", "tyre_factor")}
+            for d in (s.to_dict() for s in scenarios)]
+    pd.DataFrame(rows).to_csv(path, index=False)
+
+
+def test_the_cli_serves_a_csv_file_with_the_real_full_solver(gated, tmp_path, monkeypatch,
+                                                             green_data_dir, capsys):
+    """With the test Green's function as ducarne2017's: the rows the gate sends away are
+    highfi.run's answers, the others the surrogate's, in the CSV and in the JSON."""
+    monkeypatch.setenv("HUMPVIB_DATA_DIR", str(green_data_dir))
+    path, scenarios, answered = gated
+    yes, no = int(np.flatnonzero(answered)[0]), int(np.flatnonzero(~answered)[0])
+    # the CSV's rounded values (6 digits, the document's) are new scenarios: take the
+    # gate's answer for them from the model, not from the fixture
+    src = tmp_path / "in.csv"
+    _csv(src, [scenarios[yes], scenarios[no]])
+    rows = read_scenarios_csv(src)
+    model = load_model(path)
+    want = model.answered(model.predict_with_arrays(rows)[1])
+    out = tmp_path / "out.csv"
+    assert main(["predict", "--model", str(path), "--scenarios-csv", str(src),
+                 "--out", str(out)]) == 0
+    err = capsys.readouterr().err
+    assert f"2 scenarios of soil ducarne2017: {int(want.sum())} answered by the surrogate" in err
+    table = pd.read_csv(out)
+    assert not (tmp_path / "out.csv.partial.jsonl").exists()
+    refs = [a if w else run(row, method="green")
+            for row, a, w in zip(rows, model.predict(rows), want, strict=True)]
+    # (the test Green's function has receivers at fewer distances than the surrogate's 23)
+    assert len(table) == sum(len(r.distances_m) for r in refs)
+    for k, ref in enumerate(refs):
+        part = table[table.scenario == k]
+        assert set(part.source) == {SURROGATE if want[k] else FULL_SOLVER}
+        assert list(part.answered) == [bool(want[k])] * len(ref.distances_m)
+        assert list(part.distance_m) == list(ref.distances_m)
+        # the table's 6 significant digits: a relative rounding error of at most 5e-6
+        np.testing.assert_allclose(part.kbf_max_max_mm_s, 1e3 * ref.kbf_max_m_s["max"],
+                                   rtol=5e-6)
+        np.testing.assert_allclose(part.ppv_y_mm_s, 1e3 * ref.ppv_m_s["y"], rtol=5e-6)
+    # JSON: the result documents of section 4, one per row
+    out_json = tmp_path / "out.json"
+    assert main(["predict", "--model", str(path), "--scenarios-csv", str(src),
+                 "--out", str(out_json), "--surrogate-only"]) == 0
+    docs = json.loads(out_json.read_text())
+    assert [d["source"] for d in docs] == [SURROGATE, SURROGATE]
+    assert docs == [r.to_dict() for r in model.predict(rows)]
+    if not want.all():
+        assert "may miss its accuracy target" in capsys.readouterr().err
+
+
+def test_results_table_has_one_row_per_scenario_and_distance(gated):
+    path, scenarios, answered = gated
+    model = load_model(path)
+    res = model.predict(scenarios[:3])
+    t = results_table(res, answered[:3])
+    assert len(t) == 3 * 23 and list(t.distance_m[:23]) == list(range(2, 25))
+    np.testing.assert_allclose(t.ppv_max_mm_s[23:46], 1e3 * res[1].ppv_m_s["max"], rtol=5e-6)
+    assert list(t.answered[::23]) == list(answered[:3])
+
+
+@pytest.mark.parametrize("text, match", [
+    ("shape,height_mm,length_m,speed_kmh,tyre\nflat-top,54,1.7,30,1\n",
+     "unknown column.*'tyre'"),
+    ("shape,height_mm,length_m,speed_kmh,tyre_factor\nflat-top,54,1.7,thirty,1\n",
+     "line 2: speed_kmh = 'thirty' is not a number"),
+    ("shape,height_mm,length_m,speed_kmh,tyre_factor\nflat-top,54,1.7,30,1\n"
+     "watts,900,3.6,30,1\n", "line 3: height_mm = 900.*mm"),
+    ("shape,height_mm,length_m,speed_kmh,tyre_factor\ncone,54,1.7,30,1\n", "line 2: shape"),
+    ("shape,height_mm\nflat-top,54,1.7\n", "line 2: more values"),
+    ("shape,height_mm,length_m,speed_kmh,tyre_factor\n", "no scenarios"),
+    ("", "empty file"),
+])
+def test_bad_csv_input_names_the_line_and_the_column(tmp_path, text, match):
+    p = tmp_path / "s.csv"
+    p.write_text(text)
+    with pytest.raises(InputError, match=match):
+        read_scenarios_csv(p)
+
+
+def test_csv_defaults_and_the_soil(tmp_path):
+    p = tmp_path / "s.csv"
+    p.write_text("shape,speed_kmh\nhalf-sine,45\n")
+    (s,) = read_scenarios_csv(p, soil="example-site")
+    assert (s.hump.height_m, s.hump.length_m, s.speed_kmh, s.soil) == (0.1, 3.6, 45.0,
+                                                                         "example-site")
+
+
+def test_cli_refusals(gated, tmp_path, capsys):
+    path, scenarios, _ = gated
+    src = tmp_path / "in.csv"
+    _csv(src, scenarios[:2])
+    for argv, match in [
+        (["--scenarios-csv", str(src), "--speed-kmh", "50"], "--speed-kmh: the scenarios come"),
+        (["--scenarios-csv", str(src), "--out", str(tmp_path / "o.txt")], "allowed suffixes"),
+        (["--scenarios-csv", str(src), "--out", str(tmp_path / "no" / "o.csv")],
+         "does not exist"),
+        (["--out", str(tmp_path / "o.csv")], "--out goes with --scenarios-csv"),
+        (["--scenarios-csv", str(tmp_path / "missing.csv")], "does not exist"),
+    ]:
+        capsys.readouterr()
+        assert main(["predict", "--model", str(path), *argv]) == 2
+        assert match in capsys.readouterr().err
