@@ -8,8 +8,9 @@ once PPV and KB_F,max versus distance with its ensemble band, the DIN 4150-3 / D
 limits and where they are met. Outside the surrogate's domain, when its uncertainty is too
 high, when it is missing or unreadable, or on request ("Validate with full solver"), the
 full solver (``highfi.pipeline.run`` on the stored Green's functions) runs instead and
-its velocity histories and spectra are shown. The logic lives in ``planner/``; this file
-is the page. The data directory is ``$HUMPVIB_DATA_DIR`` or ``data/``.
+its velocity histories and spectra are shown. A CSV file of many scenarios is answered
+row by row the same way and summarised against the limits. The logic lives in
+``planner/``; this file is the page. The data directory is ``$HUMPVIB_DATA_DIR`` or ``data/``.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ from highfi.vehicle import PRESETS
 from planner import charts, core
 
 MAX_COMPARISON = 10
+MAX_BATCH = 1000   # rows of an uploaded list (a quarter to the full solver: about a minute)
 REPO_ROOT = __import__("pathlib").Path(__file__).resolve().parent
 
 
@@ -307,6 +309,99 @@ def comparison_section(primary: core.Estimate | None, inp: dict, rows: list[dict
                        "comparison.json", "application/json", key="dl_cmp_json")
 
 
+def batch_section(info: core.SoilInfo, inp: dict) -> None:
+    """Many scenarios from an uploaded CSV file, each answered as the page answers one
+    (surrogate.serve.serve with the app's rule, planner.core.app_answers), summarised
+    against the sidebar's limits at its distance of interest."""
+    import hashlib
+
+    from surrogate.serve import results_table, scenarios_from_csv_text, serve
+
+    ss = st.session_state
+    st.subheader("Many scenarios (CSV)")
+    up = st.file_uploader(
+        "Scenarios, one per row", type=["csv"], key="batch_csv",
+        help="Columns shape, height_mm, length_m, speed_kmh, tyre_factor (optional: vehicle, "
+             "contact), in the sidebar's units; the soil is the sidebar's. Example: "
+             "docs/examples/scenarios.csv in the repository.")
+    if up is None:
+        st.caption("Upload a list of humps and speeds: every row is answered as the scenario "
+                   "above is (the surrogate, or the full solver where the surrogate may miss "
+                   "its accuracy target) and summarised against the limits in the sidebar.")
+        return
+    text = up.getvalue().decode("utf-8-sig", errors="replace")
+    try:
+        scenarios = scenarios_from_csv_text(text, soil=info.id, name=up.name)
+        other = sorted({s.soil for s in scenarios} - {info.id})
+        if other:
+            raise InputError(f"{up.name}: soil {other[0]!r} in its soil column, but the "
+                             f"sidebar's soil is {info.id!r}; one soil per list")
+        if len(scenarios) > MAX_BATCH:
+            raise InputError(f"{up.name}: {len(scenarios)} scenarios; allowed: at most "
+                             f"{MAX_BATCH} per upload (the command line has no limit: "
+                             "surrogate predict --scenarios-csv)")
+    except InputError as exc:
+        st.error(f"**File not accepted.** {exc}")
+        return
+    max_unc, gate = inp["max_uncertainty_pct"] / 100, bool(inp["accuracy_gate"])
+    stamp = [core.file_stamp(*sorted(info.model_dir.glob("*"))) if info.has_model else None,
+             core.file_stamp(info.green_file) if info.has_green else None]
+    key = hashlib.sha256(json.dumps([text, info.id, stamp, max_unc, gate],
+                                    default=str).encode()).hexdigest()
+    done = ss.get("batch")
+    if done is None or done["key"] != key:
+        if not st.button(f"Estimate all {len(scenarios)} scenarios", key="batch_run"):
+            return
+        t0 = time.perf_counter()
+        model = answered = None
+        if info.has_model:
+            try:
+                model = load_surrogate(str(info.model_dir), stamp[0])
+                answered = core.app_answers(model, model.predict_with_arrays(scenarios)[1],
+                                            max_unc, gate)
+            except Exception as exc:  # noqa: BLE001 - the full solver can still answer
+                st.warning(f"The surrogate of soil {info.id} cannot be used ({exc}).")
+                model = None
+        if model is None and not info.has_green:
+            st.error(core.missing_green_message(info, REPO_ROOT))
+            return
+        if not info.has_green:
+            st.warning("No Green's functions for this soil: the surrogate answers every "
+                       "row, also where it may miss its accuracy target.")
+        n_full = len(scenarios) if answered is None else int((~answered).sum())
+        bar = st.progress(0.0, text=f"full solver: 0 of {n_full} scenarios")
+
+        def step(k: int, total: int) -> None:
+            bar.progress(k / total, text=f"full solver: {k} of {total} scenarios")
+
+        try:
+            results = serve(model, scenarios, answered=answered, fallback=info.has_green,
+                            progress=step)
+        except InputError as exc:
+            st.error(f"**The full solver cannot run.** {exc}")
+            return
+        bar.empty()
+        ss["batch"] = done = {"key": key, "docs": [r.to_dict() for r in results],
+                              "table": results_table(results).to_csv(index=False),
+                              "seconds": time.perf_counter() - t0}
+    docs = done["docs"]
+    n_sur = sum(d["source"] == "surrogate" for d in docs)
+    st.caption(f"{len(docs)} scenarios: {n_sur} answered by the surrogate, "
+               f"{len(docs) - n_sur} by the full solver, in {done['seconds']:.1f} s. "
+               f"Values at the distance of interest ({inp['distance_m']:g} m); the limits "
+               "are the sidebar's.")
+    summary = core.batch_frame(docs, inp["building_type"], inp["frequency_hz"], inp["area"],
+                               inp["period"], inp["distance_m"])
+    st.dataframe(summary, hide_index=True, key="batch_summary")
+    d1, d2, d3, _ = st.columns([1, 1, 1, 2])
+    d1.download_button("Summary as CSV", summary.to_csv(index=False), "humpvib_summary.csv",
+                       "text/csv", key="dl_batch_summary")
+    d2.download_button("All distances as CSV", done["table"], "humpvib_scenarios.csv",
+                       "text/csv", key="dl_batch_csv")
+    d3.download_button("Result documents (JSON)", json.dumps(docs, indent=1),
+                       "humpvib_scenarios.json", "application/json", key="dl_batch_json")
+
+
 def _validate_clicked(key: str) -> None:
     st.session_state["validated"] = key
 
@@ -431,6 +526,7 @@ def page(t_start: float) -> None:
         show_histories(full, inp)
 
     comparison_section(primary, inp, rows)
+    batch_section(info, inp)
     ms = 1e3 * (time.perf_counter() - t_start)
     ss["last_run_ms"] = ms
     ss["runs"] = ss.get("runs", 0) + 1

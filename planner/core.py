@@ -12,7 +12,7 @@
 * the full-solver estimate (``highfi.pipeline.run``) with velocity histories at every
   receiver of the Green's function;
 * DIN 4150-3 / DIN 4150-2 limits and the distance beyond which each one is met;
-* tables for the CSV download.
+* tables for the CSV download, and the summary of a list of scenarios (one row each).
 
 Everything works on the result document of DESIGN.md section 4 (mm/s), over the
 distances the result itself carries (the surrogate's 2-24 m, or the Green's function's).
@@ -47,7 +47,8 @@ __all__ = [
     "DEFAULT_MAX_UNCERTAINTY", "SoilInfo", "Estimate", "LimitCheck", "list_soils",
     "shape_defaults", "build_scenario", "scenario_key", "scenario_label", "short_labels",
     "source_label",
-    "surrogate_estimate", "full_solver_estimate", "limit_distance", "band_limit_range",
+    "surrogate_estimate", "app_answers", "batch_frame", "full_solver_estimate",
+    "limit_distance", "band_limit_range",
     "where_short",
     "value_at",
     "assessment", "result_frame", "comparison_frame", "spectrum", "history_frequency_hz",
@@ -292,6 +293,41 @@ def surrogate_estimate(model, scenario: Scenario,
                        f"{100 * max_uncertainty:.3g} %")
     return Estimate(res.to_dict(), band=band, band_note=note, spread=spread, reasons=reasons,
                     notes=stale_model_notes(model.meta), gate_passed=passed)
+
+
+def app_answers(model, pred, max_uncertainty: float = DEFAULT_MAX_UNCERTAINTY,
+                accuracy_gate: bool = True) -> np.ndarray:
+    """(n,) True where the app lets the surrogate answer: the rule of
+    :func:`surrogate_estimate` (no reasons to fall back), for a whole list's
+    :class:`surrogate.predict.Prediction` at once."""
+    from surrogate import domain
+
+    n = pred.value_m_s.shape[0]
+    shape = (n, len(domain.INDICATORS), len(domain.OUT_COMPONENTS), len(domain.DISTANCES))
+    worst = pred.spread.reshape(shape)[:, :, domain.OUT_COMPONENTS.index("max")].max(axis=(1, 2))
+    gate = getattr(model, "gate", None) if accuracy_gate else None
+    ok = pred.in_domain if gate is None else model.answered(pred)
+    return np.asarray(ok, dtype=bool) & (worst <= max_uncertainty)
+
+
+def batch_frame(docs: list[dict], building_type: str, frequency_hz: float, area: str,
+                period: str, distance_m: float):
+    """One row per scenario (pandas DataFrame): its inputs, who answered, PPV and KB_F,max
+    ("max" over components, mm/s) at ``distance_m``, and the distance beyond which each
+    limit of :func:`assessment` is met."""
+    import pandas as pd
+
+    rows = []
+    for k, doc in enumerate(docs):
+        row = {"scenario": k, **doc["scenario"],
+               "source": "surrogate" if doc["source"] == "surrogate" else "full solver"}
+        for key, name in INDICATORS.values():
+            v = value_at(doc["distances_m"], doc[key]["max"], distance_m)
+            row[f"{name} at {distance_m:g} m (mm/s)"] = None if v is None else float(f"{v:.4g}")
+        for r in assessment(doc, building_type, frequency_hz, area, period):
+            row[f"{r['limit']} ({r['value_mm_s']:g} mm/s) met beyond"] = where_short(r["check"])
+        rows.append(row)
+    return pd.DataFrame(rows)
 
 
 def gate_reason(gate, score: float, meta: dict) -> str:

@@ -23,6 +23,7 @@ m, km/h, mm/s).
 from __future__ import annotations
 
 import csv
+import io
 import json
 import os
 from collections.abc import Callable, Sequence
@@ -42,46 +43,53 @@ _OUT_COMPONENTS = (*COMPONENTS, "max")
 
 # ---------------------------------------------------------------------------- CSV in
 def read_scenarios_csv(path: str | Path, soil: str | None = None) -> list[Scenario]:
-    """The scenarios of a CSV file: a header row with ``shape, height_mm, length_m,
-    speed_kmh, tyre_factor`` (and optionally ``vehicle``, ``soil``, ``contact``; other
-    columns are refused), one scenario per row, in the units of the result document.
-    ``soil`` fills a missing soil column. Every bad value is an :class:`InputError` that
-    names the file, the line and the column."""
+    """The scenarios of a CSV file (:func:`scenarios_from_csv_text`); :class:`InputError`
+    for a file that does not exist."""
     p = Path(path)
     if not p.is_file():
         raise InputError(f"--scenarios-csv: {str(p)!r} does not exist")
+    return scenarios_from_csv_text(p.read_text(encoding="utf-8-sig"), soil, name=str(p))
+
+
+def scenarios_from_csv_text(text: str, soil: str | None = None, *, name: str = "CSV"
+                            ) -> list[Scenario]:
+    """The scenarios of CSV text: a header row with ``shape, height_mm, length_m,
+    speed_kmh, tyre_factor`` (and optionally ``vehicle``, ``soil``, ``contact``; other
+    columns are refused; a missing column takes the seed's default, as in the result
+    document), one scenario per row, in the units of the result document. ``soil`` fills a
+    missing soil column. Every bad value is an :class:`InputError` that names the file
+    (``name``), the line and the column."""
     allowed = SCENARIO_KEYS + OPTIONAL_KEYS
-    with open(p, newline="", encoding="utf-8-sig") as fh:
-        reader = csv.DictReader(fh)
-        header = [h.strip() for h in (reader.fieldnames or [])]
-        if not header:
-            raise InputError(f"{p}: empty file; expected a header row with columns "
-                             f"{', '.join(allowed)}")
-        unknown = [h for h in header if h not in allowed]
-        if unknown:
-            raise InputError(f"{p}: unknown column(s) {', '.join(map(repr, unknown))}; allowed: "
-                             f"{', '.join(allowed)}")
-        scenarios = []
-        for line, row in enumerate(reader, start=2):
-            doc = {k.strip(): v.strip() for k, v in row.items() if k is not None and v}
-            if None in row:
-                raise InputError(f"{p}, line {line}: more values than the header's "
-                                 f"{len(header)} columns")
-            for k in ("height_mm", "length_m", "speed_kmh", "tyre_factor"):
-                if k in doc:
-                    try:
-                        doc[k] = float(doc[k])
-                    except ValueError:
-                        raise InputError(f"{p}, line {line}: {k} = {doc[k]!r} is not a "
-                                         "number") from None
-            if soil is not None:
-                doc.setdefault("soil", soil)
-            try:
-                scenarios.append(Scenario.from_dict(doc))
-            except InputError as e:
-                raise InputError(f"{p}, line {line}: {e}") from None
+    reader = csv.DictReader(io.StringIO(text.removeprefix("\ufeff")))
+    header = [h.strip() for h in (reader.fieldnames or [])]
+    if not header:
+        raise InputError(f"{name}: empty file; expected a header row with columns "
+                         f"{', '.join(allowed)}")
+    unknown = [h for h in header if h not in allowed]
+    if unknown:
+        raise InputError(f"{name}: unknown column(s) {', '.join(map(repr, unknown))}; "
+                         f"allowed: {', '.join(allowed)}")
+    scenarios = []
+    for line, row in enumerate(reader, start=2):
+        if None in row:
+            raise InputError(f"{name}, line {line}: more values than the header's "
+                             f"{len(header)} columns")
+        doc = {k.strip(): v.strip() for k, v in row.items() if v and v.strip()}
+        for k in ("height_mm", "length_m", "speed_kmh", "tyre_factor"):
+            if k in doc:
+                try:
+                    doc[k] = float(doc[k])
+                except ValueError:
+                    raise InputError(f"{name}, line {line}: {k} = {doc[k]!r} is not a "
+                                     "number") from None
+        if soil is not None:
+            doc.setdefault("soil", soil)
+        try:
+            scenarios.append(Scenario.from_dict(doc))
+        except InputError as e:
+            raise InputError(f"{name}, line {line}: {e}") from None
     if not scenarios:
-        raise InputError(f"{p}: no scenarios (a header row and no data rows)")
+        raise InputError(f"{name}: no scenarios (a header row and no data rows)")
     return scenarios
 
 
@@ -198,27 +206,46 @@ def full_solver(scenario: Scenario) -> Result:
 
 
 def serve(model, scenarios: Sequence[Scenario], *, fallback: bool = True,
+          answered: np.ndarray | None = None,
           checkpoint: str | Path | None = None,
           solver: Callable[[Scenario], Result] = full_solver,
           progress: bool | Callable[[int, int], None] = True) -> list[Result]:
     """One Result per scenario, in order: the surrogate's where ``model.answered`` (in its
     domain and within its accuracy gate), the full solver's (``solver``) elsewhere.
 
+    ``model=None``: the full solver answers every scenario. ``answered``: which scenarios
+    the surrogate answers, if the caller has its own rule (the app adds its spread
+    threshold, ``planner.core.app_answers``); default ``model.answered``.
     ``fallback=False``: the surrogate's for all (what ``model.predict`` gives).
     ``checkpoint``: a JSON-lines file that keeps the full-solver results as they come, so
     an interrupted call, repeated, computes only the missing ones (module docstring).
     ``progress``: a tqdm bar over the full-solver runs (True), none (False), or a callback
     ``progress(done, total)``."""
     scenarios = list(scenarios)
-    results, pred = model.predict_with_arrays(scenarios)
-    if not fallback or not scenarios:
-        return results
-    todo = np.flatnonzero(~model.answered(pred)).tolist()
+    if model is None:
+        if not fallback:
+            raise InputError("serve: fallback=False needs a surrogate (model is None)")
+        results: list = [None] * len(scenarios)
+        todo = list(range(len(scenarios)))
+        soils = {s.soil for s in scenarios}
+        if len(soils) > 1:
+            raise InputError(f"serve: the scenarios are of {len(soils)} soils "
+                             f"({', '.join(sorted(soils))}); give one soil per call")
+        soil = next(iter(soils), None)
+    else:
+        results, pred = model.predict_with_arrays(scenarios)
+        if not fallback or not scenarios:
+            return results
+        ok = model.answered(pred) if answered is None else np.asarray(answered, dtype=bool)
+        if ok.shape != (len(scenarios),):
+            raise InputError(f"serve: answered has shape {ok.shape}, expected "
+                             f"({len(scenarios)},)")
+        todo = np.flatnonzero(~ok).tolist()
+        soil = model.soil   # predict_with_arrays refused scenarios of another soil
     if not todo:
         return results
     path = None if checkpoint is None else Path(checkpoint)
-    # predict_with_arrays refused scenarios of another soil than the model's
-    stamp = None if path is None else SolverStamp.of(model.soil)
+    stamp = None if path is None else SolverStamp.of(soil)
     done = {} if path is None else read_checkpoint(path, scenarios, stamp)
     done = {i: done[i] for i in todo if i in done}
     for i, r in done.items():

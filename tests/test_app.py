@@ -12,6 +12,7 @@ import json
 import shutil
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 pytest.importorskip("streamlit")
@@ -406,4 +407,74 @@ def test_model_without_green_functions_out_of_domain_is_flagged(demo_dir, tmp_pa
     err = texts(at.error)
     assert "has no Green's functions" in err and "surrogate retrain --soil" in err
     assert doc(at)["in_domain"] is False
+    assert not at.exception
+
+
+BATCH_CSV = (b"shape,height_mm,length_m,speed_kmh,tyre_factor\n"
+             b"flat-top,54,1.7,30,1\n"          # the default scenario: the surrogate's
+             b"watts,100,3.6,40,2\n"
+             b"half-sine,250,3.6,37,1\n")       # 250 mm: outside the domain, full solver
+
+
+def test_many_scenarios_from_a_csv_file(data, monkeypatch):
+    """An uploaded list: each row answered as the page answers it (the same source and
+    the same numbers), summarised against the sidebar's limits; changing a limit redraws
+    the summary without running anything again."""
+    calls = []
+    real_run = highfi.pipeline.run
+
+    def counting_run(*a, **k):
+        calls.append(a)
+        return real_run(*a, **k)
+
+    monkeypatch.setattr(highfi.pipeline, "run", counting_run)
+    at = run_app()
+    assert "Upload a list" in texts(at.caption)
+    at.file_uploader(key="batch_csv").set_value(("humps.csv", BATCH_CSV, "text/csv")).run()
+    assert not at.get("dataframe") and not at.exception
+    at.button(key="batch_run").click().run()
+    assert not at.exception and not at.error
+    docs = at.session_state["batch"]["docs"]
+    assert len(docs) == 3
+    # each row is what the page gives for that scenario alone
+    for d in docs:
+        alone = doc(run_app(**{k: d["scenario"][k] for k in
+                               ("shape", "height_mm", "length_m", "speed_kmh", "tyre_factor")}))
+        assert d["source"] == alone["source"]
+        if d["source"] == "surrogate":   # one forward pass for the list: equal to 1e-5
+            for key in ("ppv_mm_s", "kbf_max_mm_s"):
+                np.testing.assert_allclose(d[key]["max"], alone[key]["max"], rtol=1e-5)
+        else:
+            assert d == alone
+    assert [d["source"] for d in docs][0] == "surrogate" and docs[2]["source"] == "highfi-green"
+    assert docs[2] == real_run(Scenario.from_dict(docs[2]["scenario"])).to_dict()
+    table = at.dataframe[0].value
+    assert list(table["source"]) == ["surrogate" if d["source"] == "surrogate"
+                                     else "full solver" for d in docs]
+    au = [c for c in table.columns if c.startswith("DIN 4150-2 A_u")]
+    assert len(au) == 1 and "8 m (mm/s)" in " ".join(table.columns)
+    labels = [b.label for b in at.get("download_button")]
+    assert {"Summary as CSV", "All distances as CSV", "Result documents (JSON)"} <= set(labels)
+    # another area category: another A_u, the same answers, nothing run again
+    n, seconds = len(calls), at.session_state["batch"]["seconds"]
+    at.selectbox(key="area").set_value("industrial").run()
+    new_au = [c for c in at.dataframe[0].value.columns if c.startswith("DIN 4150-2 A_u")]
+    assert new_au != au
+    assert len(calls) == n and at.session_state["batch"]["seconds"] == seconds
+    assert not at.exception
+
+
+@pytest.mark.parametrize("content, expected", [
+    (b"shape,height_mm,length_m,speed,tyre_factor\nflat-top,54,1.7,30,1\n",
+     "unknown column(s) 'speed'"),
+    (b"shape,height_mm,length_m,speed_kmh,tyre_factor\nflat-top,54,1.7,300,1\n",
+     "humps.csv, line 2: speed_kmh = 300 km/h"),
+    (b"shape,soil\nflat-top,other-site\n", "one soil per list"),
+])
+def test_a_bad_csv_file_is_explained(data, content, expected):
+    at = run_app()
+    at.file_uploader(key="batch_csv").set_value(("humps.csv", content, "text/csv")).run()
+    assert expected in texts(at.error) and "File not accepted" in texts(at.error)
+    assert not at.get("button") or "batch_run" not in [b.key for b in at.button]
+    assert doc(at)["source"] == "surrogate"   # the page above still works
     assert not at.exception
