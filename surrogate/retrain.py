@@ -27,10 +27,13 @@ command skips the finished stages and resumes the interrupted one:
 The parameters of a run (soil file hash, n, seed, training configuration) are kept in
 ``<work>/retrain.json``. Resuming with other training settings only (``--hidden``,
 ``--loss``, ...) runs the stages train, evaluate and register again and keeps the Green's
-functions and the training set; any other difference is refused (use ``--restart`` or
-another ``--work`` directory). A finished model whose training set has changed since
-(``surrogate dataset`` re-run on ``<work>/dataset``, which upgrades an older format) is
-trained, evaluated and registered again. A training set made by another code version is
+functions and the training set. A larger ``--n`` grows the training set (the Sobol design's
+first scenarios are the ones already run, so its finished shards are kept: a last, partial
+shard is run again; ``surrogate.dataset.generate``) and runs the stages after it again.
+Any other difference is refused (use ``--restart`` or another ``--work`` directory). A
+finished model whose training set has changed since (``surrogate dataset`` re-run on
+``<work>/dataset``, which upgrades an older format) is trained, evaluated and registered
+again. A training set made by another code version is
 moved aside to ``<work>/dataset.v<version>`` and made again, then trained on.
 """
 
@@ -421,11 +424,23 @@ def retrain(soil_file: str | Path, *, work: str | Path | None = None, n: int = 4
     if ppath.exists():
         old = json.loads(ppath.read_text())
         diff = sorted(k for k in params if old.get(k) != params[k])
-        if diff and diff != ["train_config"]:
-            raise InputError(f"retrain: {str(work)!r} holds a run with other parameters "
-                             f"({', '.join(diff)} differ); use --restart or another --work "
-                             "directory")
-        if diff:  # new hyperparameters: the Green's functions and the set stay valid
+        grow = "n" in diff and isinstance(old.get("n"), int) and n > old["n"]
+        if diff and not set(diff) <= {"train_config"} | ({"n"} if grow else set()):
+            smaller = ("n" in diff and not grow and isinstance(old.get("n"), int))
+            raise InputError(
+                f"retrain: {str(work)!r} holds a run with other parameters "
+                f"({', '.join(diff)} differ)"
+                + (f"; --n {n} is smaller than its {old['n']} scenarios (a set is only "
+                   "grown, never cut)" if smaller else "")
+                + "; use --restart or another --work directory")
+        if grow:   # a Sobol set grows: its first old["n"] scenarios are kept, bit for bit
+            echo(f"--n {n}: the training set grows from {old['n']} to {n} scenarios (its "
+                 "finished shards are kept; a last, partial one is run again); the stages "
+                 f"dataset, {', '.join(TRAINING_STAGES)} run again")
+            marker_path(work, "dataset").unlink(missing_ok=True)
+            _rerun_training_stages(work)
+            write_json(ppath, params)
+        elif diff:  # new hyperparameters: the Green's functions and the set stay valid
             changed = sorted(k for k in set(old["train_config"]) | set(params["train_config"])
                              if old["train_config"].get(k) != params["train_config"].get(k))
             echo(f"training settings changed ({', '.join(changed)}): the stages "

@@ -13,6 +13,7 @@ import warnings
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 import torch
 
@@ -23,7 +24,14 @@ from highfi.scenario import DISTANCES_M, Scenario
 from surrogate import domain, load_model
 from surrogate import retrain as rt
 from surrogate.cli import main
-from surrogate.dataset import dataset_hash, design, generate, load_dataset, read_manifest
+from surrogate.dataset import (
+    DEFAULT_SHARD_SIZE,
+    dataset_hash,
+    design,
+    generate,
+    load_dataset,
+    read_manifest,
+)
 from surrogate.model import save_checkpoint
 from surrogate.toy import ToyRunner
 from surrogate.train import TrainConfig, train, train_dir, training_state_path
@@ -425,9 +433,12 @@ def test_retrain_stages_resume_and_register(tmp_path, monkeypatch):
     assert {"meta.json", "soil.toml", "evaluation"} <= {p.name for p in target.iterdir()}
     assert not [p for p in target.parent.iterdir() if p.name.startswith(".")]
 
-    # a run with other parameters in the same work directory is refused
-    with pytest.raises(InputError, match="other parameters.*n"):
-        rt.retrain(SITE, **(kw | {"n": 61}))
+    # a run with other parameters in the same work directory is refused (a smaller set
+    # too: test_retrain_grows_its_training_set shows a larger one)
+    with pytest.raises(InputError, match="other parameters.*seed"):
+        rt.retrain(SITE, **(kw | {"seed": 2}))
+    with pytest.raises(InputError, match="--n 59 is smaller than its 60 scenarios"):
+        rt.retrain(SITE, **(kw | {"n": 59}))
     # ... but other training settings redo the training stages only, on the same set
     log = []
     other = TrainConfig(**{**TINY.__dict__, "loss": "mse"})
@@ -556,3 +567,43 @@ def test_checkpoint_save_replaces_atomically(model, tmp_path):
     out = save_checkpoint(model.ensemble, tmp_path / "m", model.meta)
     save_checkpoint(model.ensemble, out, model.meta)  # over an existing one
     assert sorted(p.name for p in tmp_path.iterdir()) == ["m"]
+
+
+def test_retrain_grows_its_training_set(tmp_path, monkeypatch):
+    """A larger --n in the same work directory grows the set: the finished shards are kept
+    (not run again, the same numbers), the new scenarios are run (and those of a last,
+    partial shard again), and the model is trained, evaluated and registered again on the
+    whole set."""
+    monkeypatch.setenv("HUMPVIB_DATA_DIR", str(tmp_path / "data"))
+    monkeypatch.setattr(rt, "_compute_green", _fake_green([]))
+    kw = dict(n=60, seed=1, jobs=1, config=TINY, runner=ToyRunner(), progress=False,
+              echo=lambda s: None)
+    rt.retrain(SITE, **kw)
+    work = tmp_path / "data" / "retrain" / "example-site"
+    first = load_dataset(work / "dataset")
+    assert len(first) == 60 and load_model("example-site").meta["dataset"]["n_scenarios"] == 60
+
+    ran = []
+
+    class Recording(ToyRunner):
+        def __call__(self, scenario):
+            ran.append(scenario)
+            return super().__call__(scenario)
+
+    log = []
+    rt.retrain(SITE, **(kw | {"n": 90, "runner": Recording(), "echo": log.append}))
+    assert any("the training set grows from 60 to 90 scenarios" in s for s in log), log
+    # the 30 new ones and the 10 of the partial shard [50, 60), which is now [50, 90)
+    assert DEFAULT_SHARD_SIZE == 50 and len(ran) == 30 + 10
+    grown = load_dataset(work / "dataset")
+    assert len(grown) == 90
+    pd.testing.assert_frame_equal(grown.iloc[:60].reset_index(drop=True),
+                                  first.reset_index(drop=True), check_like=True)
+    m = load_model("example-site")
+    assert m.meta["dataset"]["n_scenarios"] == 90
+    assert m.meta["dataset"]["hash"] == dataset_hash(grown)
+    assert json.loads((work / "retrain.json").read_text())["n"] == 90
+    # resumed again at the new size: nothing to do
+    log = []
+    rt.retrain(SITE, **(kw | {"n": 90, "echo": log.append}))
+    assert any("train: done before, skipped" in s for s in log), log
