@@ -322,7 +322,11 @@ def _predict_many(args) -> int:
     results, pred = model.predict_with_arrays(scenarios)
     answered = model.answered(pred)
     if not args.surrogate_only:
-        results = serve(model, scenarios, checkpoint=checkpoint, progress=True)
+        try:
+            results = serve(model, scenarios, checkpoint=checkpoint, progress=True)
+        except InputError as exc:
+            raise InputError(f"{exc}; or give --surrogate-only to answer every row from the "
+                             "surrogate") from None
     n_full = sum(r.source != "surrogate" for r in results)
     table = results_table(results, answered)
     if out is None:

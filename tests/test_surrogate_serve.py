@@ -15,6 +15,7 @@ import torch
 
 from highfi.errors import InputError
 from highfi.pipeline import run
+from highfi.scenario import Scenario
 from surrogate import load_model
 from surrogate.cli import main
 from surrogate.dataset import arrays, scenarios_from_arrays
@@ -126,6 +127,31 @@ def test_an_interrupted_run_resumes_from_its_checkpoint(gated, tmp_path, monkeyp
     ck.write_text("shape,height_mm\n")
     with pytest.raises(InputError, match="not a checkpoint"):
         serve(model, scenarios, checkpoint=ck, solver=Counting(), progress=False)
+
+
+def test_without_a_surrogate_the_solver_answers_all(gated):
+    _, scenarios, _ = gated
+    solver = Counting()
+    res = serve(None, scenarios[:4], solver=solver, progress=False)
+    assert solver.calls == 4 and all(_same(r, ToyRunner()(s))
+                                     for r, s in zip(res, scenarios[:4], strict=True))
+    with pytest.raises(InputError, match="fallback=False needs a surrogate"):
+        serve(None, scenarios, fallback=False)
+    mixed = [scenarios[0], Scenario(scenarios[1].hump, 10.0, soil="example-site")]
+    with pytest.raises(InputError, match="2 soils"):
+        serve(None, mixed, solver=solver)
+
+
+def test_a_missing_green_function_says_what_to_do(gated, tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv("HUMPVIB_DATA_DIR", str(tmp_path / "empty"))
+    path, scenarios, answered = gated
+    src = tmp_path / "in.csv"
+    _csv(src, scenarios)
+    assert main(["predict", "--model", str(path), "--scenarios-csv", str(src)]) == 2
+    err = capsys.readouterr().err
+    assert "has no Green's functions" in err and "--surrogate-only" in err
+    assert main(["predict", "--model", str(path), "--scenarios-csv", str(src),
+                 "--surrogate-only"]) == 0
 
 
 def _csv(path, scenarios) -> None:
