@@ -323,7 +323,8 @@ def _predict_many(args) -> int:
     answered = model.answered(pred)
     if not args.surrogate_only:
         try:
-            results = serve(model, scenarios, checkpoint=checkpoint, progress=True)
+            results = serve(model, scenarios, checkpoint=checkpoint, jobs=args.jobs,
+                            progress=True)
         except InputError as exc:
             raise InputError(f"{exc}; or give --surrogate-only to answer every row from the "
                              "surrogate") from None
@@ -540,6 +541,9 @@ def build_parser() -> argparse.ArgumentParser:
                       "and distance, in mm/s; .json: a list of result documents; default: "
                       "CSV to stdout). Full-solver results are kept in FILE.partial.jsonl as "
                       "they come, so an interrupted run, repeated, resumes")
+    many.add_argument("--jobs", type=int, default=1,
+                      help="with --scenarios-csv: full-solver runs side by side (1; 2 on "
+                      "this 2-core machine halves their time)")
     many.add_argument("--surrogate-only", action="store_true",
                       help="with --scenarios-csv: the surrogate answers every row (column "
                       "answered says where its accuracy gate would have sent it to the full "

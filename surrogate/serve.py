@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from highfi.errors import InputError
+from highfi.errors import InputError, check_range
 from highfi.scenario import COMPONENTS, OPTIONAL_KEYS, SCENARIO_KEYS, Result, Scenario
 
 #: what answered a scenario (``Result.source``)
@@ -208,7 +208,7 @@ def full_solver(scenario: Scenario) -> Result:
 def serve(model, scenarios: Sequence[Scenario], *, fallback: bool = True,
           answered: np.ndarray | None = None,
           checkpoint: str | Path | None = None,
-          solver: Callable[[Scenario], Result] = full_solver,
+          solver: Callable[[Scenario], Result] = full_solver, jobs: int = 1,
           progress: bool | Callable[[int, int], None] = True) -> list[Result]:
     """One Result per scenario, in order: the surrogate's where ``model.answered`` (in its
     domain and within its accuracy gate), the full solver's (``solver``) elsewhere.
@@ -219,8 +219,10 @@ def serve(model, scenarios: Sequence[Scenario], *, fallback: bool = True,
     ``fallback=False``: the surrogate's for all (what ``model.predict`` gives).
     ``checkpoint``: a JSON-lines file that keeps the full-solver results as they come, so
     an interrupted call, repeated, computes only the missing ones (module docstring).
-    ``progress``: a tqdm bar over the full-solver runs (True), none (False), or a callback
-    ``progress(done, total)``."""
+    ``jobs``: full-solver runs side by side (joblib's loky processes; each loads the
+    Green's functions once). ``progress``: a tqdm bar over the full-solver runs (True),
+    none (False), or a callback ``progress(done, total)``."""
+    jobs = int(check_range("jobs", jobs, 1, 256, "processes"))
     scenarios = list(scenarios)
     if model is None:
         if not fallback:
@@ -254,17 +256,34 @@ def serve(model, scenarios: Sequence[Scenario], *, fallback: bool = True,
     bar = _bar(progress, len(todo), len(done))
     out = _Appender(path if left else None, stamp)
     try:
-        for i in left:
-            try:
-                results[i] = solver(scenarios[i])
-            except InputError as e:
-                raise InputError(f"scenario {i} ({scenarios[i].to_dict()}): {e}") from None
-            out.write(_result_line(i, results[i]))
+        for i, r in _solved(solver, scenarios, left, jobs):
+            results[i] = r
+            out.write(_result_line(i, r))
             bar(1)
     finally:
         out.close()
         bar(None)
     return results
+
+
+def _solve_one(solver, i: int, scenario: Scenario) -> tuple[int, Result]:
+    try:
+        return i, solver(scenario)
+    except InputError as e:
+        raise InputError(f"scenario {i} ({scenario.to_dict()}): {e}") from None
+
+
+def _solved(solver, scenarios, indices: list[int], jobs: int):
+    """(index, result) of each of ``indices``, as they finish (in order for one job)."""
+    if jobs == 1 or len(indices) < 2:
+        for i in indices:
+            yield _solve_one(solver, i, scenarios[i])
+        return
+    from joblib import Parallel, delayed
+
+    yield from Parallel(n_jobs=min(jobs, len(indices)), backend="loky",
+                        return_as="generator_unordered")(
+        delayed(_solve_one)(solver, i, scenarios[i]) for i in indices)
 
 
 def _bar(progress, total: int, initial: int) -> Callable[[int | None], None]:

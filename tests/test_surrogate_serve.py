@@ -129,6 +129,29 @@ def test_an_interrupted_run_resumes_from_its_checkpoint(gated, tmp_path, monkeyp
         serve(model, scenarios, checkpoint=ck, solver=Counting(), progress=False)
 
 
+def test_two_jobs_give_what_one_gives(gated, tmp_path, monkeypatch, green_data_dir):
+    """Full-solver runs in two loky processes (the real highfi.run on the test Green's
+    function, which the workers load from the data directory), checkpointed as they
+    finish in any order: the same results, in the scenarios' order. loky gives each worker
+    one BLAS thread, and the solver's sums come out a few 1e-14 otherwise with more, so
+    the comparison is with one thread here too: then bit for bit."""
+    from threadpoolctl import threadpool_limits
+
+    monkeypatch.setenv("HUMPVIB_DATA_DIR", str(green_data_dir))
+    path, scenarios, answered = gated
+    model = load_model(path)
+    some = [scenarios[i] for i in np.flatnonzero(~answered)[:4]]
+    with threadpool_limits(1):
+        one = serve(model, some, progress=False)
+    ck = tmp_path / "two.partial.jsonl"
+    two = serve(model, some, jobs=2, checkpoint=ck, progress=False)
+    assert [r.source for r in two] == [FULL_SOLVER] * 4
+    assert all(_same(a, b) for a, b in zip(one, two, strict=True))
+    assert len(read_checkpoint(ck, some, SolverStamp.of(model.soil))) == 4
+    with pytest.raises(InputError, match="jobs = 0"):
+        serve(model, some, jobs=0)
+
+
 def test_without_a_surrogate_the_solver_answers_all(gated):
     _, scenarios, _ = gated
     solver = Counting()
