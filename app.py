@@ -381,9 +381,10 @@ def batch_section(info: core.SoilInfo, inp: dict) -> None:
             st.error(f"**The full solver cannot run.** {exc}")
             return
         bar.empty()
-        ss["batch"] = done = {"key": key, "docs": [r.to_dict() for r in results],
-                              "table": results_table(results).to_csv(index=False),
-                              "seconds": time.perf_counter() - t0}
+        ss["batch"] = {"key": key, "docs": [r.to_dict() for r in results],
+                       "table": results_table(results).to_csv(index=False),
+                       "seconds": time.perf_counter() - t0}
+        st.rerun()   # drawn again from the session state, without the button
     docs = done["docs"]
     n_sur = sum(d["source"] == "surrogate" for d in docs)
     st.caption(f"{len(docs)} scenarios: {n_sur} answered by the surrogate, "

@@ -312,14 +312,14 @@ def app_answers(model, pred, max_uncertainty: float = DEFAULT_MAX_UNCERTAINTY,
 
 def batch_frame(docs: list[dict], building_type: str, frequency_hz: float, area: str,
                 period: str, distance_m: float):
-    """One row per scenario (pandas DataFrame): its inputs, who answered, PPV and KB_F,max
-    ("max" over components, mm/s) at ``distance_m``, and the distance beyond which each
-    limit of :func:`assessment` is met."""
+    """One row per scenario (pandas DataFrame): its inputs (not the soil: one per list),
+    who answered, PPV and KB_F,max ("max" over components, mm/s) at ``distance_m``, and the
+    distance beyond which each limit of :func:`assessment` is met."""
     import pandas as pd
 
     rows = []
     for k, doc in enumerate(docs):
-        row = {"scenario": k, **doc["scenario"],
+        row = {"scenario": k, **{c: v for c, v in doc["scenario"].items() if c != "soil"},
                "source": "surrogate" if doc["source"] == "surrogate" else "full solver"}
         for key, name in INDICATORS.values():
             v = value_at(doc["distances_m"], doc[key]["max"], distance_m)

@@ -7,6 +7,7 @@ screenshots (before and after) in the test's tmp dir. Skipped, with the reason, 
 
 from __future__ import annotations
 
+import re
 import time
 from pathlib import Path
 
@@ -110,4 +111,32 @@ def test_change_speed_updates_numbers_and_chart(server, browser, tmp_path):
         _FIRST_METRIC_IS,
         arg=before_numbers[0], timeout=30_000)
     assert metric_values(page)[0] == before_numbers[0]
+    page.close()
+
+
+def test_upload_a_list_of_scenarios(server, browser, tmp_path):
+    """The "Many scenarios (CSV)" section in a real browser: upload the README's example
+    file, press "Estimate all", and the summary table appears with one row per scenario
+    and who answered it."""
+    example = Path(__file__).resolve().parents[1] / "docs" / "examples" / "scenarios.csv"
+    n = len(example.read_text().strip().splitlines()) - 1
+    page = browser.new_page(viewport={"width": 1500, "height": 1400})
+    page.goto(server)
+    page.get_by_text("Many scenarios (CSV)").first.wait_for(timeout=90_000)
+    page.locator('[data-testid="stFileUploader"] input[type="file"]').set_input_files(
+        str(example))
+    button = page.get_by_role("button", name=f"Estimate all {n} scenarios")
+    button.wait_for(timeout=30_000)
+    button.click()
+    page.get_by_text(f"{n} scenarios:", exact=False).first.wait_for(timeout=60_000)
+    caption = page.get_by_text(f"{n} scenarios:", exact=False).first.inner_text()
+    page.get_by_text("Summary as CSV").first.wait_for(timeout=30_000)
+    page.locator('[data-testid="stDataFrame"]').last.wait_for(state="visible")
+    page.wait_for_timeout(500)
+    page.screenshot(path=str(tmp_path / "app_batch.png"), full_page=True)
+    print(f"{caption}; screenshot {tmp_path / 'app_batch.png'}")
+    # the example's 90 km/h row is outside the surrogate's domain (10-70 km/h)
+    assert "answered by the surrogate" in caption
+    assert re.search(r"[1-9][0-9]* by the full solver", caption), caption
+    assert page.locator('[data-testid="stException"]').count() == 0
     page.close()
