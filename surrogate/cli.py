@@ -247,10 +247,13 @@ def cmd_predict(args) -> int:
 
     if args.scenarios_csv is not None:
         return _predict_many(args)
-    if args.out is not None or args.surrogate_only:
-        flag = "--out" if args.out is not None else "--surrogate-only"
-        raise InputError(f"{flag} goes with --scenarios-csv (many scenarios); for one "
-                         "scenario, --json prints its result document")
+    many = [f for f, on in (("--out", args.out is not None), ("--jobs", args.jobs != 1),
+                            ("--surrogate-only", args.surrogate_only),
+                            ("--full-solver-only", args.full_solver_only)) if on]
+    if many:
+        raise InputError(f"{many[0]} goes with --scenarios-csv (many scenarios); for one "
+                         "scenario, --json prints its result document (and `highfi run` "
+                         "gives the full solver's)")
 
     speed_kmh = check_range("--speed-kmh", args.speed_kmh, 1.8, 144.0, "km/h")
     tyre = check_range("--tyre-factor", args.tyre_factor, 0.1, 20.0, "(-)")
@@ -315,13 +318,24 @@ def _predict_many(args) -> int:
     if out is not None and not out.parent.is_dir():
         raise InputError(f"--out = {str(out)!r}: the directory {str(out.parent)!r} does not "
                          "exist")
-    model = load_model(args.model if args.model is not None else args.soil)
-    scenarios = read_scenarios_csv(args.scenarios_csv, soil=model.soil)
+    if args.surrogate_only and args.full_solver_only:
+        raise InputError("--surrogate-only and --full-solver-only: give one of them")
+    if args.full_solver_only and args.model is not None:
+        raise InputError("--full-solver-only uses no surrogate: leave out --model (the soil "
+                         "is --soil)")
+    model = None if args.full_solver_only else load_model(
+        args.model if args.model is not None else args.soil)
+    soil = args.soil if model is None else model.soil
+    scenarios = read_scenarios_csv(args.scenarios_csv, soil=soil)
     checkpoint = None if out is None else out.with_name(out.name + ".partial.jsonl")
     t0 = time.perf_counter()
-    results, pred = model.predict_with_arrays(scenarios)
-    answered = model.answered(pred)
-    if not args.surrogate_only:
+    if model is None:
+        results = serve(None, scenarios, checkpoint=checkpoint, jobs=args.jobs, progress=True)
+        answered = None
+    else:
+        results, pred = model.predict_with_arrays(scenarios)
+        answered = model.answered(pred)
+    if model is not None and not args.surrogate_only:
         try:
             results = serve(model, scenarios, checkpoint=checkpoint, jobs=args.jobs,
                             progress=True)
@@ -339,9 +353,9 @@ def _predict_many(args) -> int:
     if checkpoint is not None:
         checkpoint.unlink(missing_ok=True)
     n = len(scenarios)
-    what = ("" if args.surrogate_only else
-            f", {n_full} by the full solver (outside the surrogate's domain or accuracy gate)")
-    print(f"surrogate predict: {n} scenarios of soil {model.soil}: {n - n_full} answered by "
+    what = ("" if args.surrogate_only else f", {n_full} by the full solver" + (
+        "" if model is None else " (outside the surrogate's domain or accuracy gate)"))
+    print(f"surrogate predict: {n} scenarios of soil {soil}: {n - n_full} answered by "
           f"the surrogate{what}, in {time.perf_counter() - t0:.1f} s"
           + ("" if out is None else f"; written to {out}"), file=sys.stderr)
     if args.surrogate_only and not answered.all():
@@ -548,6 +562,9 @@ def build_parser() -> argparse.ArgumentParser:
                       help="with --scenarios-csv: the surrogate answers every row (column "
                       "answered says where its accuracy gate would have sent it to the full "
                       "solver)")
+    many.add_argument("--full-solver-only", action="store_true",
+                      help="with --scenarios-csv: the full solver answers every row (the "
+                      "reference; no surrogate needed, the soil's Green's functions are)")
     p.set_defaults(func=cmd_predict, scenario_defaults=scenario_defaults)
 
     p = sub.add_parser("evaluate", help="test-split accuracy against baselines")

@@ -198,20 +198,38 @@ class _Appender:
 
 
 # -------------------------------------------------------------------------- serve
-def full_solver(scenario: Scenario) -> Result:
-    """The reference answer: ``highfi.run`` through the soil's stored Green's functions."""
-    from highfi.pipeline import run
+@dataclass(frozen=True)
+class FullSolver:
+    """The reference answer: ``highfi.run`` through the Green's functions in
+    ``green_file``. The file is resolved once, in the calling process (:meth:`of`), so that
+    worker processes use the same one whatever their environment (a reused loky worker
+    keeps the ``HUMPVIB_DATA_DIR`` it was started with)."""
 
-    return run(scenario, method="green")
+    green_file: Path
+
+    @classmethod
+    def of(cls, soil: str) -> FullSolver:
+        """The solver of a soil's stored Green's functions; :class:`InputError` (with the
+        command that computes them) if there are none."""
+        from highfi.pipeline import get_green, green_path
+
+        get_green(soil)   # checks that they exist and can be read
+        return cls(green_path(soil).resolve())
+
+    def __call__(self, scenario: Scenario) -> Result:
+        from highfi.pipeline import run
+
+        return run(scenario, method="green", green=self.green_file)
 
 
 def serve(model, scenarios: Sequence[Scenario], *, fallback: bool = True,
           answered: np.ndarray | None = None,
           checkpoint: str | Path | None = None,
-          solver: Callable[[Scenario], Result] = full_solver, jobs: int = 1,
+          solver: Callable[[Scenario], Result] | None = None, jobs: int = 1,
           progress: bool | Callable[[int, int], None] = True) -> list[Result]:
     """One Result per scenario, in order: the surrogate's where ``model.answered`` (in its
-    domain and within its accuracy gate), the full solver's (``solver``) elsewhere.
+    domain and within its accuracy gate), the full solver's elsewhere (``solver``; default
+    :class:`FullSolver` of the soil).
 
     ``model=None``: the full solver answers every scenario. ``answered``: which scenarios
     the surrogate answers, if the caller has its own rule (the app adds its spread
@@ -253,6 +271,8 @@ def serve(model, scenarios: Sequence[Scenario], *, fallback: bool = True,
     for i, r in done.items():
         results[i] = r
     left = [i for i in todo if i not in done]
+    if left and solver is None:
+        solver = FullSolver.of(soil)
     bar = _bar(progress, len(todo), len(done))
     out = _Appender(path if left else None, stamp)
     try:

@@ -23,6 +23,7 @@ from highfi.scenario import Scenario  # noqa: E402
 from planner.demo import ensure_demo_data  # noqa: E402
 
 APP = str(Path(__file__).resolve().parents[1] / "app.py")
+REAL_RUN = highfi.pipeline.run   # before the ``calls`` fixture counts its calls
 TIMEOUT = 90
 
 
@@ -203,15 +204,21 @@ def test_comparison_of_two_speeds_and_download(data):
     assert not at.exception
 
 
-def test_out_of_domain_falls_back_to_full_solver_equal_to_highfi_run(data, monkeypatch):
-    calls = []
+@pytest.fixture
+def calls(monkeypatch) -> list:
+    """The scenarios highfi.pipeline.run is called with from now on (it still runs)."""
+    made: list = []
     real_run = highfi.pipeline.run
 
     def counting_run(*a, **k):
-        calls.append(a)
+        made.append(a)
         return real_run(*a, **k)
 
     monkeypatch.setattr(highfi.pipeline, "run", counting_run)
+    return made
+
+
+def test_out_of_domain_falls_back_to_full_solver_equal_to_highfi_run(data, calls):
     at = run_app(height_mm=250.0, speed_kmh=37.0)  # surrogate domain: 25-200 mm
     warn = texts(at.warning)
     assert "height_mm = 250 mm outside the training domain [25, 200] mm" in warn
@@ -220,7 +227,7 @@ def test_out_of_domain_falls_back_to_full_solver_equal_to_highfi_run(data, monke
     assert d["source"] == "highfi-green"
     assert "full solver" in texts(at.info)
     s = Scenario.from_dict(d["scenario"])
-    assert d == real_run(s).to_dict()  # same as `highfi run` for the same scenario
+    assert d == REAL_RUN(s).to_dict()  # same as `highfi run` for the same scenario
     assert d["distances_m"] == [2.0, 3.0, 4.0]  # the Green's function's own receivers
     titles = [c.get("title", "") for c in charts(at)]
     assert any(t.startswith("velocity at") for t in titles)
@@ -416,18 +423,10 @@ BATCH_CSV = (b"shape,height_mm,length_m,speed_kmh,tyre_factor\n"
              b"half-sine,250,3.6,37,1\n")       # 250 mm: outside the domain, full solver
 
 
-def test_many_scenarios_from_a_csv_file(data, monkeypatch):
+def test_many_scenarios_from_a_csv_file(data, calls):
     """An uploaded list: each row answered as the page answers it (the same source and
     the same numbers), summarised against the sidebar's limits; changing a limit redraws
     the summary without running anything again."""
-    calls = []
-    real_run = highfi.pipeline.run
-
-    def counting_run(*a, **k):
-        calls.append(a)
-        return real_run(*a, **k)
-
-    monkeypatch.setattr(highfi.pipeline, "run", counting_run)
     at = run_app()
     assert "Upload a list" in texts(at.caption)
     at.file_uploader(key="batch_csv").set_value(("humps.csv", BATCH_CSV, "text/csv")).run()
@@ -447,7 +446,7 @@ def test_many_scenarios_from_a_csv_file(data, monkeypatch):
         else:
             assert d == alone
     assert [d["source"] for d in docs][0] == "surrogate" and docs[2]["source"] == "highfi-green"
-    assert docs[2] == real_run(Scenario.from_dict(docs[2]["scenario"])).to_dict()
+    assert docs[2] == REAL_RUN(Scenario.from_dict(docs[2]["scenario"])).to_dict()
     table = at.dataframe[0].value
     assert list(table["source"]) == ["surrogate" if d["source"] == "surrogate"
                                      else "full solver" for d in docs]

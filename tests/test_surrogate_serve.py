@@ -134,9 +134,16 @@ def test_two_jobs_give_what_one_gives(gated, tmp_path, monkeypatch, green_data_d
     function, which the workers load from the data directory), checkpointed as they
     finish in any order: the same results, in the scenarios' order. loky gives each worker
     one BLAS thread, and the solver's sums come out a few 1e-14 otherwise with more, so
-    the comparison is with one thread here too: then bit for bit."""
+    the comparison is with one thread here too: then bit for bit. The workers are started
+    first in another data directory, as a test before may have left them: loky reuses
+    them, and they must still use the caller's Green's function."""
+    import os
+
+    from joblib import Parallel, delayed
     from threadpoolctl import threadpool_limits
 
+    monkeypatch.setenv("HUMPVIB_DATA_DIR", str(tmp_path / "elsewhere"))
+    Parallel(n_jobs=2, backend="loky")(delayed(os.getpid)() for _ in range(4))
     monkeypatch.setenv("HUMPVIB_DATA_DIR", str(green_data_dir))
     path, scenarios, answered = gated
     model = load_model(path)
@@ -217,6 +224,13 @@ def test_the_cli_serves_a_csv_file_with_the_real_full_solver(gated, tmp_path, mo
         np.testing.assert_allclose(part.kbf_max_max_mm_s, 1e3 * ref.kbf_max_m_s["max"],
                                    rtol=5e-6)
         np.testing.assert_allclose(part.ppv_y_mm_s, 1e3 * ref.ppv_m_s["y"], rtol=5e-6)
+    # every row from the full solver: highfi.run's documents, no model needed
+    out_full = tmp_path / "full.json"
+    assert main(["predict", "--scenarios-csv", str(src), "--out", str(out_full),
+                 "--full-solver-only"]) == 0
+    assert json.loads(out_full.read_text()) == [run(r, method="green").to_dict() for r in rows]
+    assert ("2 scenarios of soil ducarne2017: 0 answered by the surrogate, 2 by the full "
+            "solver, in") in capsys.readouterr().err
     # JSON: the result documents of section 4, one per row
     out_json = tmp_path / "out.json"
     assert main(["predict", "--model", str(path), "--scenarios-csv", str(src),
@@ -275,6 +289,10 @@ def test_cli_refusals(gated, tmp_path, capsys):
         (["--scenarios-csv", str(src), "--out", str(tmp_path / "no" / "o.csv")],
          "does not exist"),
         (["--out", str(tmp_path / "o.csv")], "--out goes with --scenarios-csv"),
+        (["--jobs", "2"], "--jobs goes with --scenarios-csv"),
+        (["--scenarios-csv", str(src), "--surrogate-only", "--full-solver-only"],
+         "give one of them"),
+        (["--scenarios-csv", str(src), "--full-solver-only"], "leave out --model"),
         (["--scenarios-csv", str(tmp_path / "missing.csv")], "does not exist"),
     ]:
         capsys.readouterr()
