@@ -24,7 +24,9 @@ ringing a kink leaves grows with the speed; docs/surrogate.md "Session 28"); "ma
 takes each output as the largest of k; "phasor" and "phasor-wh" multiply each output by
 an interference factor |1 + sum_k c_k p_k| of the modal phasors p_k of the shape's lags
 (all four modes, or the two wheel-hop ones) with complex c_k from the head
-(docs/surrogate.md "Session 30"). Each run
+(docs/surrogate.md "Session 30"); "hop-soil-T" damps the wheel-hop modes' phase features
+over the wheelbase lags by exp(-tau / T s) instead of the modes' own damping
+(docs/surrogate.md "Session 31"). Each run
 prints the shape's median, worst median, worst p95 and cells at both targets on its
 training rows (every second) and its test rows, the network alone (no residual
 correction).
@@ -66,7 +68,8 @@ RUNS = {"l1": {}, "tail-0.5": _tail(0.5, 0.1), "tail-1": _tail(1.0, 0.1),
         "wide": {"hidden": (256,) * 5}, "speed-amp": {"speed_power": 1.0},
         "speed-amp-2": {"speed_power": 2.0}, "maxout-2": {"maxout": 2},
         "maxout-4": {"maxout": 4}, "phasor": {"phasor": "all"},
-        "phasor-wh": {"phasor": "wheel-hop"}}
+        "phasor-wh": {"phasor": "wheel-hop"}, "hop-soil-0.3": {"hop_soil_s": 0.3},
+        "hop-soil-1": {"hop_soil_s": 1.0}}
 
 
 def jittered_epoch(train_epoch, s_tr: np.ndarray, c_tr: np.ndarray, sigma: float,
@@ -96,6 +99,28 @@ def drop_wheel_hop(x: np.ndarray) -> np.ndarray:
     x = x.copy()
     modal = x[:, domain.N_FEATURES:].reshape(len(x), 2, domain.N_MODES, -1)
     modal[:, :, 2:] = 0
+    return x
+
+
+def hop_soil_phases(x: np.ndarray, c: np.ndarray, persistence_s: float) -> np.ndarray:
+    """``x`` with the modal phase features of the two wheel-hop modes over the lags that
+    hold the wheelbase (b, |b-a|, b+a, ...) damped by exp(-tau / persistence_s) instead of
+    the mode's own exp(-sigma tau): the two axles' wheel-hop bursts reach a receiver 20 m
+    off as wave trains that the soil has spread out, so they interfere with the phase
+    omega b / v long after the vehicle's ringing has died (a speed sweep of a flat-top at
+    50-65 km/h: 92 % of the ln PPV x's wiggle is one sinusoid of phase 2 pi 22.6 Hz b / v,
+    the wheel-hop mode at that tyre factor, whose own damping leaves it 0.014 of its size)."""
+    x = x.copy()
+    modal = x[:, domain.N_FEATURES:].reshape(len(x), 2, domain.N_MODES, -1)
+    modes = domain._modes_at(np.log(c[:, domain.CONTINUOUS.index("tyre_factor")]))
+    tau = (domain._lags_m(c[:, domain.CONTINUOUS.index("length_m")])
+           / c[:, domain.CONTINUOUS.index("speed_m_s"), None])
+    wb = [j for j, name in enumerate(domain.LAG_NAMES) if "b" in name]
+    amp = np.exp(-tau[:, wb] / persistence_s)
+    for k in (2, 3):
+        phase = modes[:, 0, k, None] * tau[:, wb]
+        modal[:, 0, k, wb] = (amp * np.cos(phase)).astype(x.dtype)
+        modal[:, 1, k, wb] = (amp * np.sin(phase)).astype(x.dtype)
     return x
 
 
@@ -263,6 +288,7 @@ def main() -> None:
         changes = dict(RUNS[name])
         drop = changes.pop("drop_wheel_hop", False)
         power = changes.pop("speed_power", 0.0)
+        hop_soil = changes.pop("hop_soil_s", None)
         jitter = changes.pop("jitter", 0.0)
         maxout = changes.pop("maxout", 0)
         phasor = changes.pop("phasor", None)
@@ -277,6 +303,8 @@ def main() -> None:
         x = drop_wheel_hop(xs[cfg.features]) if drop else xs[cfg.features]
         if power:
             x = speed_amplitude(x, c, power)
+        if hop_soil:
+            x = hop_soil_phases(x, c, hop_soil)
         t0 = time.perf_counter()
         saved, saved_ensemble = train_module._train_epoch, train_module.Ensemble
         if jitter:
