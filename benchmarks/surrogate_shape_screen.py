@@ -25,7 +25,8 @@ takes each output as the largest of k; "phasor" and "phasor-wh" multiply each ou
 an interference factor |1 + sum_k c_k p_k| of the modal phasors p_k of the shape's lags
 (all four modes, or the two wheel-hop ones) with complex c_k from the head
 (docs/surrogate.md "Session 30"); "hop-soil-T" damps the wheel-hop modes' phase features
-over the wheelbase lags by exp(-tau / T s) instead of the modes' own damping
+over the wheelbase lags by exp(-tau / T s) instead of the modes' own damping, and
+"hop-bank" adds their phases over b / v at five frequencies around each mode's
 (docs/surrogate.md "Session 31"). Each run
 prints the shape's median, worst median, worst p95 and cells at both targets on its
 training rows (every second) and its test rows, the network alone (no residual
@@ -49,6 +50,7 @@ from _common import (  # benchmarks/ sibling module
     member_screen_config,
 )
 
+import surrogate.config as config_module
 import surrogate.train as train_module
 from surrogate import domain
 from surrogate.dataset import write_json
@@ -69,7 +71,7 @@ RUNS = {"l1": {}, "tail-0.5": _tail(0.5, 0.1), "tail-1": _tail(1.0, 0.1),
         "speed-amp-2": {"speed_power": 2.0}, "maxout-2": {"maxout": 2},
         "maxout-4": {"maxout": 4}, "phasor": {"phasor": "all"},
         "phasor-wh": {"phasor": "wheel-hop"}, "hop-soil-0.3": {"hop_soil_s": 0.3},
-        "hop-soil-1": {"hop_soil_s": 1.0}}
+        "hop-soil-1": {"hop_soil_s": 1.0}, "hop-bank": {"hop_bank": (0.94, 0.97, 1.0, 1.03, 1.06)}}
 
 
 def jittered_epoch(train_epoch, s_tr: np.ndarray, c_tr: np.ndarray, sigma: float,
@@ -122,6 +124,22 @@ def hop_soil_phases(x: np.ndarray, c: np.ndarray, persistence_s: float) -> np.nd
         modal[:, 0, k, wb] = (amp * np.cos(phase)).astype(x.dtype)
         modal[:, 1, k, wb] = (amp * np.sin(phase)).astype(x.dtype)
     return x
+
+
+def hop_bank(c: np.ndarray, detunings, persistence_s: float = 0.3) -> np.ndarray:
+    """(n, 2 x 2 x len(detunings)) more columns: (cos, sin)(r omega_k b / v) exp(-(b / v) /
+    persistence_s) for the two wheel-hop modes k and each detuning r, so that the network
+    can form the phase of a burst whose frequency at the receiver is a little off the
+    mode's (22.6 against 21.9 Hz in the flat-top sweep of docs/surrogate.md "Session 31")."""
+    modes = domain._modes_at(np.log(c[:, domain.CONTINUOUS.index("tyre_factor")]))
+    tau = domain._WHEELBASE_M / c[:, domain.CONTINUOUS.index("speed_m_s")]
+    amp = np.exp(-tau / persistence_s)
+    cols = []
+    for k in (2, 3):
+        for r in detunings:
+            phase = r * modes[:, 0, k] * tau
+            cols += [amp * np.cos(phase), amp * np.sin(phase)]
+    return np.column_stack(cols).astype(np.float32)
 
 
 def speed_amplitude(x: np.ndarray, c: np.ndarray, power: float) -> np.ndarray:
@@ -289,6 +307,14 @@ def main() -> None:
         drop = changes.pop("drop_wheel_hop", False)
         power = changes.pop("speed_power", 0.0)
         hop_soil = changes.pop("hop_soil_s", None)
+        bank = changes.pop("hop_bank", None)
+        if bank:   # a feature set of its own: the modal one and the bank's columns
+            key = f"modal+bank{len(bank)}"
+            extra = hop_bank(c, bank)
+            domain.FEATURE_SETS[key] = domain.FEATURE_SETS["modal"] + extra.shape[1]
+            config_module.FEATURE_SETS = (*config_module.FEATURE_SETS, key)
+            xs[key] = np.hstack([x_modal, extra])
+            changes["features"] = key
         jitter = changes.pop("jitter", 0.0)
         maxout = changes.pop("maxout", 0)
         phasor = changes.pop("phasor", None)
