@@ -117,8 +117,10 @@ def test_an_interrupted_run_resumes_from_its_checkpoint(gated, tmp_path, monkeyp
     serve(model, scenarios, checkpoint=ck, solver=solver, progress=False)
     assert solver.calls == 0
     # another list: a line is used only for the very scenario it was computed for
-    again = serve(model, scenarios[::-1], checkpoint=ck, solver=Counting(), progress=False)
+    solver = Counting()
+    again = serve(model, scenarios[::-1], checkpoint=ck, solver=solver, progress=False)
     assert all(_same(a, b) for a, b in zip(again, whole[::-1], strict=True))
+    assert solver.calls == n_full   # (20 scenarios reversed: no index keeps its scenario)
     # a checkpoint of another solver is refused, not mixed in
     head = json.loads(lines[0])
     ck.write_text("\n".join([json.dumps(dict(head, code_version="0.0.1"))] + lines[1:]) + "\n")
