@@ -394,6 +394,15 @@ def batch_section(info: core.SoilInfo, inp: dict) -> None:
     summary = core.batch_frame(docs, inp["building_type"], inp["frequency_hz"], inp["area"],
                                inp["period"], inp["distance_m"])
     st.dataframe(summary, hide_index=True, key="batch_summary")
+    lim = core.assessment(docs[0], inp["building_type"], inp["frequency_hz"], inp["area"],
+                          inp["period"])   # the limits do not depend on the scenario
+    c1, c2 = st.columns(2)
+    c1.vega_lite_chart(spec=charts.batch_chart(
+        docs, "ppv", inp["distance_m"],
+        [(f"DIN 4150-3 {inp['building_type']}", lim[0]["value_mm_s"])]), width="stretch")
+    c2.vega_lite_chart(spec=charts.batch_chart(
+        docs, "kbf_max", inp["distance_m"],
+        [("A_u", lim[1]["value_mm_s"]), ("A_o", lim[2]["value_mm_s"])]), width="stretch")
     d1, d2, d3, _ = st.columns([1, 1, 1, 2])
     d1.download_button("Summary as CSV", summary.to_csv(index=False), "humpvib_summary.csv",
                        "text/csv", key="dl_batch_summary")

@@ -130,6 +130,45 @@ def comparison_chart(entries: list[dict], indicator: str, limits=()) -> dict:
     return _spec([lines, _limit_layer(limits)], None, description=f"{name}: comparison")
 
 
+def batch_chart(docs: list[dict], indicator: str, distance_m: float, limits=()) -> dict:
+    """A list of results (``surrogate.serve`` documents): one point per scenario (its row
+    number in the summary on the x axis, what it is in the tooltip), the "max" component at
+    ``distance_m`` (log-log interpolated; a scenario whose result does not reach that
+    distance is left out), coloured by who answered, the limits as rules. Points, not
+    bars: a bar on a log scale has no base."""
+    from planner.core import short_labels, value_at
+
+    key, name = INDICATORS[indicator]
+    labels = short_labels([d["scenario"] for d in docs])
+    rows = []
+    for k, (doc, label) in enumerate(zip(docs, labels, strict=True)):
+        v = value_at(doc["distances_m"], doc[key]["max"], distance_m)
+        if v is not None:
+            rows.append({"row": k, "scenario": label, "value": v,
+                         "source": "surrogate" if doc["source"] == "surrogate"
+                         else "full solver"})
+    points = {
+        "data": {"values": rows},
+        "mark": {"type": "point", "filled": True, "size": 90},
+        "encoding": {
+            "x": {"field": "row", "type": "ordinal", "title": "scenario (row of the summary)",
+                  "axis": {"labelAngle": 0}},
+            "y": _y_log(f"{name} at {distance_m:g} m (mm/s)"),
+            "color": {"field": "source", "type": "nominal",
+                      "scale": {"domain": ["surrogate", "full solver"],
+                                "range": ["#4c78a8", "#f58518"]},
+                      "legend": {"title": "answered by", "orient": "bottom"}},
+            "tooltip": [{"field": "row", "type": "ordinal"},
+                        {"field": "scenario", "type": "nominal"},
+                        {"field": "source", "type": "nominal"},
+                        {"field": "value", "type": "quantitative", "format": ".3g",
+                         "title": "mm/s"}],
+        },
+    }
+    return _spec([points, _limit_layer(limits)], None,
+                 description=f"{name} at {distance_m:g} m: the list")
+
+
 def _component_lines(x, ys, xfield: str, xtitle: str, ytitle: str, title: str) -> dict:
     rows = [{xfield: float(xv), "value": float(yv), "component": c}
             for i, c in enumerate(("x", "y", "z")) for xv, yv in zip(x, ys[i], strict=True)]

@@ -454,6 +454,16 @@ def test_many_scenarios_from_a_csv_file(data, calls):
     assert len(au) == 1 and "8 m (mm/s)" in " ".join(table.columns)
     labels = [b.label for b in at.get("download_button")]
     assert {"Summary as CSV", "All distances as CSV", "Result documents (JSON)"} <= set(labels)
+    # the charts: one point per scenario that reaches the distance of interest (the
+    # demo's full solver has receivers at 2-4 m only), the table's values (4 digits there)
+    bars = [c for c in charts(at) if c["description"] == "PPV at 8 m: the list"][0]
+    reach = table[table["PPV at 8 m (mm/s)"].notna()]
+    assert 0 < len(reach) < len(table)
+    values = [r["value"] for r in bars["layer"][0]["data"]["values"]]
+    np.testing.assert_allclose(values, reach["PPV at 8 m (mm/s)"], rtol=5e-4)
+    assert [r["source"] for r in bars["layer"][0]["data"]["values"]] == list(reach["source"])
+    assert [r["row"] for r in bars["layer"][0]["data"]["values"]] == list(reach["scenario"])
+    assert any(c["description"] == "KB_F,max at 8 m: the list" for c in charts(at))
     # another area category: another A_u, the same answers, nothing run again
     n, seconds = len(calls), at.session_state["batch"]["seconds"]
     at.selectbox(key="area").set_value("industrial").run()
