@@ -265,8 +265,7 @@ def comparison_section(primary: core.Estimate | None, inp: dict, rows: list[dict
     st.subheader("Compare scenarios")
     b1, b2, _ = st.columns([1, 1, 3])
     if primary is not None:
-        label = (f"{core.scenario_label(primary.doc['scenario'])} "
-                 f"[{'surrogate' if primary.source == 'surrogate' else 'full solver'}]")
+        label = _entry_label(primary.doc)
         if b1.button("Add to comparison", key="add_comparison",
                      disabled=any(e["label"] == label for e in entries)):
             if len(entries) >= MAX_COMPARISON:
@@ -307,6 +306,25 @@ def comparison_section(primary: core.Estimate | None, inp: dict, rows: list[dict
     d2.download_button("Comparison as JSON",
                        json.dumps([e["doc"] for e in entries], indent=1),
                        "comparison.json", "application/json", key="dl_cmp_json")
+
+
+def _entry_label(doc: dict) -> str:
+    """A comparison entry's label: the scenario and who answered it."""
+    who = "surrogate" if doc["source"] == "surrogate" else "full solver"
+    return f"{core.scenario_label(doc['scenario'])} [{who}]"
+
+
+def _compare_rows_clicked() -> None:
+    """The list's chosen rows into the comparison (before the page is drawn again, so the
+    comparison above shows them at once), up to MAX_COMPARISON, each scenario once."""
+    ss = st.session_state
+    entries = list(ss["comparison"])
+    for k in ss.get("batch_pick") or []:
+        doc = ss["batch"]["docs"][k]
+        label = _entry_label(doc)
+        if len(entries) < MAX_COMPARISON and all(e["label"] != label for e in entries):
+            entries.append({"label": label, "doc": doc, "band": None})
+    ss["comparison"] = entries
 
 
 def batch_section(info: core.SoilInfo, inp: dict) -> None:
@@ -403,6 +421,12 @@ def batch_section(info: core.SoilInfo, inp: dict) -> None:
     c2.vega_lite_chart(spec=charts.batch_chart(
         docs, "kbf_max", inp["distance_m"],
         [("A_u", lim[1]["value_mm_s"]), ("A_o", lim[2]["value_mm_s"])]), width="stretch")
+    p1, p2 = st.columns([3, 1])
+    p1.multiselect("Rows to draw versus distance in 'Compare scenarios'", range(len(docs)),
+                   key="batch_pick", max_selections=MAX_COMPARISON,
+                   format_func=lambda k: f"{k}: {core.scenario_label(docs[k]['scenario'])}")
+    p2.button("Add to comparison", key="batch_compare", on_click=_compare_rows_clicked,
+              disabled=not ss.get("batch_pick"))
     d1, d2, d3, _ = st.columns([1, 1, 1, 2])
     d1.download_button("Summary as CSV", summary.to_csv(index=False), "humpvib_summary.csv",
                        "text/csv", key="dl_batch_summary")

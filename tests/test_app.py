@@ -464,6 +464,14 @@ def test_many_scenarios_from_a_csv_file(data, calls):
     assert [r["source"] for r in bars["layer"][0]["data"]["values"]] == list(reach["source"])
     assert [r["row"] for r in bars["layer"][0]["data"]["values"]] == list(reach["scenario"])
     assert any(c["description"] == "KB_F,max at 8 m: the list" for c in charts(at))
+    # rows of the list into the comparison: their curves versus distance, at once
+    at.multiselect(key="batch_pick").set_value([0, 1]).run()
+    at.button(key="batch_compare").click().run()
+    assert [e["doc"] for e in at.session_state["comparison"]] == docs[:2]
+    cmp_ppv = [c for c in charts(at) if c["description"] == "PPV: comparison"][0]
+    assert len(series_values(cmp_ppv, "scenario")) >= 2
+    at.button(key="batch_compare").click().run()   # the same rows again: kept once
+    assert len(at.session_state["comparison"]) == 2
     # another area category: another A_u, the same answers, nothing run again
     n, seconds = len(calls), at.session_state["batch"]["seconds"]
     at.selectbox(key="area").set_value("industrial").run()
