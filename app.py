@@ -329,11 +329,14 @@ def _compare_rows_clicked() -> None:
 
 def batch_section(info: core.SoilInfo, inp: dict) -> None:
     """Many scenarios from an uploaded CSV file, each answered as the page answers one
-    (surrogate.serve.serve with the app's rule, planner.core.app_answers), summarised
+    (the app's rule, planner.core.app_answers, then surrogate.serve.fill_from_full_solver
+    for the others), summarised
     against the sidebar's limits at its distance of interest."""
     import hashlib
 
-    from surrogate.serve import results_table, scenarios_from_csv_text, serve
+    import numpy as np
+
+    from surrogate.serve import fill_from_full_solver, results_table, scenarios_from_csv_text
 
     ss = st.session_state
     st.subheader("Many scenarios (CSV)")
@@ -371,30 +374,32 @@ def batch_section(info: core.SoilInfo, inp: dict) -> None:
         if not st.button(f"Estimate all {len(scenarios)} scenarios", key="batch_run"):
             return
         t0 = time.perf_counter()
-        model = answered = None
+        # without a usable surrogate: nothing answered, the full solver runs every row
+        results, answered = [None] * len(scenarios), np.zeros(len(scenarios), dtype=bool)
         if info.has_model:
             try:
                 model = load_surrogate(str(info.model_dir), stamp[0])
-                answered = core.app_answers(model, model.predict_with_arrays(scenarios)[1],
-                                            max_unc, gate)
+                results, pred = model.predict_with_arrays(scenarios)
+                answered = core.app_answers(model, pred, max_unc, gate)
             except Exception as exc:  # noqa: BLE001 - the full solver can still answer
                 st.warning(f"The surrogate of soil {info.id} cannot be used ({exc}).")
-                model = None
-        if model is None and not info.has_green:
+                results = [None] * len(scenarios)
+                answered = np.zeros(len(scenarios), dtype=bool)
+        if results[0] is None and not info.has_green:
             st.error(core.missing_green_message(info, REPO_ROOT))
             return
         if not info.has_green:
             st.warning("No Green's functions for this soil: the surrogate answers every "
                        "row, also where it may miss its accuracy target.")
-        n_full = len(scenarios) if answered is None else int((~answered).sum())
-        bar = st.progress(0.0, text=f"full solver: 0 of {n_full} scenarios")
+            answered[:] = True
+        todo = np.flatnonzero(~answered)
+        bar = st.progress(0.0, text=f"full solver: 0 of {len(todo)} scenarios")
 
         def step(k: int, total: int) -> None:
             bar.progress(k / total, text=f"full solver: {k} of {total} scenarios")
 
-        try:
-            results = serve(model, scenarios, answered=answered, fallback=info.has_green,
-                            progress=step)
+        try:   # the prediction above decides: the list is not predicted again
+            results = fill_from_full_solver(results, scenarios, todo, info.id, progress=step)
         except InputError as exc:
             st.error(f"**The full solver cannot run.** {exc}")
             return

@@ -303,8 +303,10 @@ def _predict_many(args) -> int:
     list of result documents) or, without --out, printed as CSV."""
     import time
 
+    import numpy as np
+
     from surrogate.predict import load_model
-    from surrogate.serve import read_scenarios_csv, results_table, serve
+    from surrogate.serve import fill_from_full_solver, read_scenarios_csv, results_table, serve
 
     given = [f"--{k.replace('_', '-')}" for k in SCENARIO_FLAGS
              if getattr(args, k) != args.scenario_defaults[k]]
@@ -336,9 +338,9 @@ def _predict_many(args) -> int:
         results, pred = model.predict_with_arrays(scenarios)
         answered = model.answered(pred)
     if model is not None and not args.surrogate_only:
-        try:
-            results = serve(model, scenarios, checkpoint=checkpoint, jobs=args.jobs,
-                            progress=True)
+        try:   # the prediction above decides: the list is not predicted again
+            results = fill_from_full_solver(results, scenarios, np.flatnonzero(~answered),
+                                            soil, checkpoint=checkpoint, jobs=args.jobs)
         except InputError as exc:
             raise InputError(f"{exc}; or give --surrogate-only to answer every row from the "
                              "surrogate") from None

@@ -4,8 +4,9 @@ The surrogate alone does not meet the accuracy target's 95th percentile (docs/su
 what the app serves does, because its accuracy gate (:mod:`surrogate.gate`) sends the
 scenarios where the surrogate may miss the target to the full solver. :func:`serve` does the
 same for a list: one batched forward pass, then ``highfi.run`` (the Green's-function path)
-for every scenario the model does not answer (outside its domain, or outside its gate). A
-result's ``source`` says which answered it ("surrogate" or "highfi-green").
+for every scenario the model does not answer (outside its domain, or outside its gate;
+:func:`fill_from_full_solver` is that second step alone). A result's ``source`` says
+which answered it ("surrogate" or "highfi-green").
 
 The full solver takes 0.2-0.4 s per scenario here, so a long list can take minutes. With a
 ``checkpoint`` file, every full-solver result is appended to it as one JSON line (flushed and
@@ -223,45 +224,54 @@ class FullSolver:
 
 
 def serve(model, scenarios: Sequence[Scenario], *, fallback: bool = True,
-          answered: np.ndarray | None = None,
-          checkpoint: str | Path | None = None,
-          solver: Callable[[Scenario], Result] | None = None, jobs: int = 1,
-          progress: bool | Callable[[int, int], None] = True) -> list[Result]:
+          answered: np.ndarray | None = None, **solve) -> list[Result]:
     """One Result per scenario, in order: the surrogate's where ``model.answered`` (in its
-    domain and within its accuracy gate), the full solver's elsewhere (``solver``; default
-    :class:`FullSolver` of the soil).
+    domain and within its accuracy gate), the full solver's elsewhere
+    (:func:`fill_from_full_solver`, which takes the keywords ``solve``: ``checkpoint``,
+    ``solver``, ``jobs``, ``progress``).
 
     ``model=None``: the full solver answers every scenario. ``answered``: which scenarios
     the surrogate answers, if the caller has its own rule (the app adds its spread
     threshold, ``planner.core.app_answers``); default ``model.answered``.
-    ``fallback=False``: the surrogate's for all (what ``model.predict`` gives).
+    ``fallback=False``: the surrogate's for all (what ``model.predict`` gives). A caller
+    that has the prediction already (to decide, or to report) calls
+    :func:`fill_from_full_solver` on it instead, so the list is not predicted twice."""
+    scenarios = list(scenarios)
+    if model is None:
+        if not fallback:
+            raise InputError("serve: fallback=False needs a surrogate (model is None)")
+        soils = {s.soil for s in scenarios}
+        if len(soils) > 1:
+            raise InputError(f"serve: the scenarios are of {len(soils)} soils "
+                             f"({', '.join(sorted(soils))}); give one soil per call")
+        return fill_from_full_solver([None] * len(scenarios), scenarios,
+                                     range(len(scenarios)), next(iter(soils), None), **solve)
+    results, pred = model.predict_with_arrays(scenarios)
+    if not fallback or not scenarios:
+        return results
+    ok = model.answered(pred) if answered is None else np.asarray(answered, dtype=bool)
+    if ok.shape != (len(scenarios),):
+        raise InputError(f"serve: answered has shape {ok.shape}, expected "
+                         f"({len(scenarios)},)")
+    # predict_with_arrays refused scenarios of another soil than the model's
+    return fill_from_full_solver(results, scenarios, np.flatnonzero(~ok), model.soil, **solve)
+
+
+def fill_from_full_solver(results: list, scenarios: Sequence[Scenario], todo, soil: str | None,
+                          *, checkpoint: str | Path | None = None,
+                          solver: Callable[[Scenario], Result] | None = None, jobs: int = 1,
+                          progress: bool | Callable[[int, int], None] = True) -> list:
+    """``results`` (one per scenario) with the entries at the indices ``todo`` replaced by
+    the full solver's (``solver``; default :class:`FullSolver` of ``soil``, the soil of
+    every scenario in ``todo``).
+
     ``checkpoint``: a JSON-lines file that keeps the full-solver results as they come, so
     an interrupted call, repeated, computes only the missing ones (module docstring).
     ``jobs``: full-solver runs side by side (joblib's loky processes; each loads the
     Green's functions once). ``progress``: a tqdm bar over the full-solver runs (True),
     none (False), or a callback ``progress(done, total)``."""
     jobs = int(check_range("jobs", jobs, 1, 256, "processes"))
-    scenarios = list(scenarios)
-    if model is None:
-        if not fallback:
-            raise InputError("serve: fallback=False needs a surrogate (model is None)")
-        results: list = [None] * len(scenarios)
-        todo = list(range(len(scenarios)))
-        soils = {s.soil for s in scenarios}
-        if len(soils) > 1:
-            raise InputError(f"serve: the scenarios are of {len(soils)} soils "
-                             f"({', '.join(sorted(soils))}); give one soil per call")
-        soil = next(iter(soils), None)
-    else:
-        results, pred = model.predict_with_arrays(scenarios)
-        if not fallback or not scenarios:
-            return results
-        ok = model.answered(pred) if answered is None else np.asarray(answered, dtype=bool)
-        if ok.shape != (len(scenarios),):
-            raise InputError(f"serve: answered has shape {ok.shape}, expected "
-                             f"({len(scenarios)},)")
-        todo = np.flatnonzero(~ok).tolist()
-        soil = model.soil   # predict_with_arrays refused scenarios of another soil
+    results, todo = list(results), [int(i) for i in todo]
     if not todo:
         return results
     path = None if checkpoint is None else Path(checkpoint)

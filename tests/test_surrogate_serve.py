@@ -207,8 +207,16 @@ def test_the_cli_serves_a_csv_file_with_the_real_full_solver(gated, tmp_path, mo
     model = load_model(path)
     want = model.answered(model.predict_with_arrays(rows)[1])
     out = tmp_path / "out.csv"
+    from surrogate.predict import SurrogateModel
+
+    passes = []
+    real = SurrogateModel.predict_with_arrays
+    monkeypatch.setattr(SurrogateModel, "predict_with_arrays",
+                        lambda self, sc: passes.append(len(sc)) or real(self, sc))
     assert main(["predict", "--model", str(path), "--scenarios-csv", str(src),
                  "--out", str(out)]) == 0
+    assert passes == [2]   # one forward pass decides and answers
+    monkeypatch.setattr(SurrogateModel, "predict_with_arrays", real)
     err = capsys.readouterr().err
     assert f"2 scenarios of soil ducarne2017: {int(want.sum())} answered by the surrogate" in err
     table = pd.read_csv(out)
