@@ -36,6 +36,7 @@ import scipy.linalg as sla
 from scipy.integrate import solve_ivp
 from scipy.signal import lfilter
 
+from highfi.blas import one_blas_thread
 from highfi.errors import InputError, check_choice, check_range
 from highfi.road import Hump
 from highfi.tyre import EffectiveProfile, effective_profile, flat_contact_length_m
@@ -446,6 +447,7 @@ def _integrate_foh(v: Vehicle, profiles, speed: float, x0_front: float, t: np.nd
     return y_out.T
 
 
+@one_blas_thread
 def simulate(
     vehicle: Vehicle,
     hump: Hump,
@@ -559,6 +561,7 @@ def frequency_response(vehicle: Vehicle, omega_rad_s) -> tuple[np.ndarray, np.nd
     return q, p
 
 
+@one_blas_thread
 def simulate_linear(
     vehicle: Vehicle,
     hump: Hump,

@@ -329,3 +329,32 @@ def test_unknown_integrator_is_refused():
     with pytest.raises(InputError, match="rtol = 1e-08 is a tolerance of the dop853 "
                                          "integrator; integrator = 'foh'"):
         simulate(VOLVO_FL6, FLAT_TOP, 8.0, rtol=1e-8)
+
+
+def test_the_crossing_does_not_depend_on_the_callers_blas_threads():
+    """The vehicle stage runs on one BLAS thread (highfi.blas): the same loads, bit for bit,
+    whether the caller allows one BLAS thread or two (scipy's matrix exponential rounds
+    otherwise with two), also when asked for from other Python threads side by side (as
+    the app's pages do); and the caller's setting is back afterwards."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    def blas_threads():
+        return {lib["num_threads"] for lib in threadpool_info() if lib["user_api"] == "blas"}
+
+    def crossing(_=None):
+        return simulate(VOLVO_FL6, Hump("half-sine", 0.15, 3.0), 60 * KMH,
+                        tyre_factor=4.0).force_n  # a wheel lifts off: more modes
+
+    with threadpool_limits(1):
+        one = crossing()
+    with threadpool_limits(2):
+        two = crossing()
+        assert blas_threads() == {2}
+    assert np.array_equal(one, two)
+    before = blas_threads()
+    with ThreadPoolExecutor(3) as ex:
+        side_by_side = list(ex.map(crossing, range(6)))
+    assert blas_threads() == before
+    assert all(np.array_equal(one, b) for b in side_by_side)
