@@ -134,15 +134,14 @@ def test_an_interrupted_run_resumes_from_its_checkpoint(gated, tmp_path, monkeyp
 def test_two_jobs_give_what_one_gives(gated, tmp_path, monkeypatch, green_data_dir):
     """Full-solver runs in two loky processes (the real highfi.run on the test Green's
     function, which the workers load from the data directory), checkpointed as they
-    finish in any order: the same results, in the scenarios' order. loky gives each worker
-    one BLAS thread, and the solver's sums come out a few 1e-14 otherwise with more, so
-    the comparison is with one thread here too: then bit for bit. The workers are started
+    finish in any order: the same results, bit for bit, in the scenarios' order (loky gives
+    each worker one BLAS thread, this process has its default; the vehicle runs on one
+    thread either way, highfi.blas). The workers are started
     first in another data directory, as a test before may have left them: loky reuses
     them, and they must still use the caller's Green's function."""
     import os
 
     from joblib import Parallel, delayed
-    from threadpoolctl import threadpool_limits
 
     monkeypatch.setenv("HUMPVIB_DATA_DIR", str(tmp_path / "elsewhere"))
     Parallel(n_jobs=2, backend="loky")(delayed(os.getpid)() for _ in range(4))
@@ -150,8 +149,7 @@ def test_two_jobs_give_what_one_gives(gated, tmp_path, monkeypatch, green_data_d
     path, scenarios, answered = gated
     model = load_model(path)
     some = [scenarios[i] for i in np.flatnonzero(~answered)[:4]]
-    with threadpool_limits(1):
-        one = serve(model, some, progress=False)
+    one = serve(model, some, progress=False)
     ck = tmp_path / "two.partial.jsonl"
     two = serve(model, some, jobs=2, checkpoint=ck, progress=False)
     assert [r.source for r in two] == [FULL_SOLVER] * 4
