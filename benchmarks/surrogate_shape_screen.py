@@ -27,10 +27,15 @@ an interference factor |1 + sum_k c_k p_k| of the modal phasors p_k of the shape
 (docs/surrogate.md "Session 30"); "hop-soil-T" damps the wheel-hop modes' phase features
 over the wheelbase lags by exp(-tau / T s) instead of the modes' own damping, and
 "hop-bank" adds their phases over b / v at five frequencies around each mode's
-(docs/surrogate.md "Session 31"). Each run
+(docs/surrogate.md "Session 31"); "speed-lo" and "speed-hi" train on the shape's rows
+slower or faster than the domain's geometric middle speed (26.5 km/h), and those within a
+factor 1.15 of it on the other side, for as many optimiser steps as "l1" (docs/surrogate.md
+"Session 32"): experts per speed band. Each run
 prints the shape's median, worst median, worst p95 and cells at both targets on its
 training rows (every second) and its test rows, the network alone (no residual
-correction).
+correction), and the same on the test rows slower and faster than 26.5 km/h; with both
+"speed-lo" and "speed-hi" it also scores the two as one model (each answering its band's
+test rows).
 
 The runs (name: what differs from the registered recipe):
 """
@@ -71,7 +76,23 @@ RUNS = {"l1": {}, "tail-0.5": _tail(0.5, 0.1), "tail-1": _tail(1.0, 0.1),
         "speed-amp-2": {"speed_power": 2.0}, "maxout-2": {"maxout": 2},
         "maxout-4": {"maxout": 4}, "phasor": {"phasor": "all"},
         "phasor-wh": {"phasor": "wheel-hop"}, "hop-soil-0.3": {"hop_soil_s": 0.3},
-        "hop-soil-1": {"hop_soil_s": 1.0}, "hop-bank": {"hop_bank": (0.94, 0.97, 1.0, 1.03, 1.06)}}
+        "hop-soil-1": {"hop_soil_s": 1.0}, "hop-bank": {"hop_bank": (0.94, 0.97, 1.0, 1.03, 1.06)},
+        "speed-lo": {"speed_band": "lo"}, "speed-hi": {"speed_band": "hi"}}
+BAND_OVERLAP = 1.15  # a band's training rows reach this factor past the split speed
+
+
+def split_speed_m_s() -> float:
+    """The geometric middle of the domain's speeds (26.5 km/h): half the log range each."""
+    lo, hi = domain.BOUNDS["speed_m_s"]
+    return float(np.sqrt(lo * hi))
+
+
+def band_rows(rows: np.ndarray, speed: np.ndarray, band: str, overlap: float = 1.0):
+    """The ``rows`` whose speed is in ``band`` ("lo": below the split, "hi": at or above),
+    the band widened by the factor ``overlap`` past the split."""
+    v0 = split_speed_m_s()
+    keep = speed[rows] < v0 * overlap if band == "lo" else speed[rows] >= v0 / overlap
+    return rows[keep]
 
 
 def jittered_epoch(train_epoch, s_tr: np.ndarray, c_tr: np.ndarray, sigma: float,
@@ -274,6 +295,30 @@ def phasor_ensemble(shape: str, modes: str):
     return PhasorEnsemble
 
 
+def pooled_scores(experts: dict, y: np.ndarray, te: np.ndarray, speed: np.ndarray) -> dict:
+    """Median, worst median, worst p95 (and its cell) and cells at the 5 % p95 target of
+    the band experts {"lo": (ensemble, features), "hi": ...} as one model on the test
+    rows ``te``: each row answered by its band's expert (each member's "max" its largest
+    component, as predict does)."""
+    import torch
+
+    from surrogate.metrics import relative_error
+
+    errs = []
+    for band, (ens, x) in experts.items():
+        rows = band_rows(te, speed, band)
+        with torch.no_grad():
+            logs = ens.log_outputs(torch.as_tensor(x[rows], dtype=torch.float32)).numpy()
+        pred = domain.complete_outputs(logs).mean(0)
+        errs.append(relative_error(y[rows], np.exp(pred.astype(np.float64))))
+    err = np.vstack(errs)
+    p95, med = np.quantile(err, 0.95, axis=0), np.median(err, axis=0)
+    return {"n": int(len(err)), "median": float(np.median(err)),
+            "worst_median": float(med.max()), "worst_p95": float(p95.max()),
+            "worst_p95_cell": domain.OUTPUT_COLUMNS[int(p95.argmax())],
+            "cells_p95": int((p95 <= 0.05).sum())}
+
+
 __doc__ += "".join(f"    {k}: {v or 'none (the registered recipe)'}\n" for k, v in RUNS.items())
 
 
@@ -294,6 +339,8 @@ def main() -> None:
     if bad:
         p.error(f"--runs: {bad[0]!r} is not known; allowed: {', '.join(RUNS)}")
     df, s, c, y, logy, x_modal = load_modal_set(args.data)
+    speed = c[:, domain.CONTINUOUS.index("speed_m_s")]
+    experts: dict = {}
     xs = {"modal": x_modal}
     base = dataclasses.replace(member_screen_config(args.epochs, args.threads),
                                shape=args.shape, heads="component", trunk_layers=3,
@@ -318,11 +365,16 @@ def main() -> None:
         jitter = changes.pop("jitter", 0.0)
         maxout = changes.pop("maxout", 0)
         phasor = changes.pop("phasor", None)
+        band = changes.pop("speed_band", None)
         fraction = changes.pop("train_fraction", 1.0)
-        if fraction < 1:   # every k-th training row, for k times the epochs (equal steps)
+        rows, val = tr[::round(1 / fraction)], va
+        if band:   # a band's rows, and as many optimiser steps as all of them get
+            rows = band_rows(tr, speed, band, BAND_OVERLAP)
+            val = band_rows(va, speed, band, BAND_OVERLAP)
+            fraction = len(rows) / len(tr)
+        if fraction < 1:   # fewer rows, for 1 / fraction times the epochs (equal steps)
             changes |= {"max_epochs": round(args.epochs / fraction),
                         "patience": round(args.epochs / fraction)}
-        rows = tr[::round(1 / fraction)]
         cfg = dataclasses.replace(base, **changes)
         if cfg.features not in xs:
             xs[cfg.features] = domain.features(s, c, feature_set=cfg.features)
@@ -341,20 +393,33 @@ def main() -> None:
         if phasor:
             train_module.Ensemble = phasor_ensemble(args.shape, phasor)
         try:
-            ens, _ = fit(x[rows], logy[rows], x[va], logy[va], cfg)
+            ens, _ = fit(x[rows], logy[rows], x[val], logy[val], cfg)
         finally:
             train_module._train_epoch, train_module.Ensemble = saved, saved_ensemble
         res = {"changes": RUNS[name], "n_train": int(len(rows)),
                "seconds": time.perf_counter() - t0,
                "train": member_scores(ens, x, y, rows[::2]),
                "test": member_scores(ens, x, y, te)}
+        for b in ("lo", "hi"):
+            res[f"test_{b}"] = member_scores(ens, x, y, band_rows(te, speed, b))
+        if band:
+            experts[band] = (ens, x)
         out["runs"][name] = res
-        for part in ("train", "test"):
+        for part in ("train", "test", "test_lo", "test_hi"):
             r = res[part]
             print(f"{name:>10} {part:>5}: median {100 * r['median']:.3f} %, worst median "
                   f"{100 * r['worst_median']:.2f} %, worst p95 {100 * r['worst_p95']:.2f} % "
                   f"({r['worst_p95_cell']}), cells at 1.5 % median {r['cells_median']}/184, "
                   f"at 5 % p95 {r['cells_p95']}/184  [{res['seconds']:.0f} s]", flush=True)
+        if args.out:
+            write_json(Path(args.out), out)
+    if len(experts) == 2:   # the two bands as one model, each answering its own rows
+        both = pooled_scores(experts, y, te, speed)
+        out["speed_experts_test"] = both
+        print(f"speed-lo + speed-hi as one model, test: median {100 * both['median']:.3f} %,"
+              f" worst median {100 * both['worst_median']:.2f} %, worst p95"
+              f" {100 * both['worst_p95']:.2f} % ({both['worst_p95_cell']}), cells at the"
+              f" 5 % p95 target {both['cells_p95']}/184", flush=True)
         if args.out:
             write_json(Path(args.out), out)
     if not args.out:
