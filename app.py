@@ -8,8 +8,10 @@ once PPV and KB_F,max versus distance with its ensemble band, the DIN 4150-3 / D
 limits and where they are met. Outside the surrogate's domain, when its uncertainty is too
 high, when it is missing or unreadable, or on request ("Validate with full solver"), the
 full solver (``highfi.pipeline.run`` on the stored Green's functions) runs instead and
-its velocity histories and spectra are shown. A CSV file of many scenarios is answered
-row by row the same way and summarised against the limits. The logic lives in
+its velocity histories and spectra are shown. The same hump at every speed of the
+surrogate's domain gives the highest speed at which each limit is met at the distance of
+interest. A CSV file of many scenarios is answered row by row the same way and summarised
+against the limits. The logic lives in
 ``planner/``; this file is the page. The data directory is ``$HUMPVIB_DATA_DIR`` or ``data/``.
 """
 
@@ -27,6 +29,7 @@ from planner import charts, core
 
 MAX_COMPARISON = 10
 MAX_BATCH = 1000   # rows of an uploaded list (a quarter to the full solver: about a minute)
+FULL_SOLVER_S = 0.15  # a full-solver run here, median (benchmarks/surrogate_gate.py)
 REPO_ROOT = __import__("pathlib").Path(__file__).resolve().parent
 
 
@@ -74,6 +77,26 @@ def full_solver_result(key: str, stamp: tuple):
     est = core.full_solver_estimate(scenario, gf.distances_m)
     est.seconds = time.perf_counter() - t0
     return est
+
+
+@st.cache_data(show_spinner=False, max_entries=1024)
+def full_solver_doc(key: str, stamp: tuple) -> dict:
+    """The full solver's result document alone (no histories: the speed sweep keeps many)."""
+    scenario = core.Scenario.from_dict(json.loads(key))
+    load_green(scenario.soil, stamp)
+    from highfi.pipeline import run
+
+    return run(scenario).to_dict()
+
+
+@st.cache_data(show_spinner=False, max_entries=64)
+def sweep_result(key: str, model_dir: str, stamp: tuple, max_uncertainty: float,
+                 accuracy_gate: bool) -> core.SpeedSweep:
+    """The scenario ``key`` (its speed aside) at every speed of the surrogate's domain."""
+    model = load_surrogate(model_dir, stamp)
+    return core.speed_sweep(model, core.Scenario.from_dict(json.loads(key)),
+                            core.sweep_speeds_kmh(model.bounds), max_uncertainty,
+                            accuracy_gate)
 
 
 # ---------------------------------------------------------------------------- inputs
@@ -441,6 +464,75 @@ def batch_section(info: core.SoilInfo, inp: dict) -> None:
                        "humpvib_scenarios.json", "application/json", key="dl_batch_json")
 
 
+def speed_section(info: core.SoilInfo, inp: dict, scenario: core.Scenario) -> None:
+    """The scenario at every speed of the surrogate's domain: PPV and KB_F,max at the
+    distance of interest versus speed, and the highest speed at which each limit is met
+    there; the speeds the app would send to the full solver can be sent to it."""
+    from dataclasses import replace
+
+    ss = st.session_state
+    d = inp["distance_m"]
+    st.subheader(f"How fast? The limits at {d:g} m versus speed")
+    if not info.has_model:
+        st.caption("The speed sweep needs the soil's surrogate.")
+        return
+    stamp = core.file_stamp(*sorted(info.model_dir.glob("*")))
+    max_unc, gate = inp["max_uncertainty_pct"] / 100, bool(inp["accuracy_gate"])
+    # the sweep sets every speed itself: one entry per hump, tyre and vehicle
+    key = core.scenario_key(replace(scenario, speed_m_s=30 / 3.6))
+    try:
+        sweep = sweep_result(key, str(info.model_dir), stamp, max_unc, gate)
+    except Exception as exc:  # noqa: BLE001 - the rest of the page stays usable
+        st.warning(f"The speed sweep is not available ({type(exc).__name__}: {exc}).")
+        return
+    if not sweep.in_domain.any():
+        st.caption("The speed sweep needs a scenario inside the surrogate's domain (apart "
+                   "from the speed): see the reasons above.")
+        return
+    if ss.get("sweep_full") == key and info.has_green:
+        todo = sweep.unsure
+        bar = st.progress(0.0, text=f"full solver: 0 of {len(todo)} speeds")
+        gstamp = core.file_stamp(info.green_file)
+        for i, k in enumerate(todo, start=1):
+            s_k = replace(scenario, speed_m_s=float(sweep.speeds_kmh[k]) / 3.6)
+            sweep.with_full_solver(int(k), full_solver_doc(core.scenario_key(s_k), gstamp))
+            bar.progress(i / len(todo), text=f"full solver: {i} of {len(todo)} speeds")
+        bar.empty()
+    rows = core.speed_assessment(sweep, d, inp["building_type"], inp["frequency_hz"],
+                                 inp["area"], inp["period"])
+    cols = st.columns(3)
+    for col, r in zip(cols, rows, strict=True):
+        col.metric(f"{r['limit']} ({r['value_mm_s']:g} mm/s) at {d:g} m met up to",
+                   r["check"].short(),
+                   help=f"{r['check'].text()}; for the band's upper edge: "
+                        f"{r['check_band'].text()}")
+    c1, c2 = st.columns(2)
+    c1.vega_lite_chart(spec=charts.speed_chart(
+        sweep, "ppv", d, [(f"DIN 4150-3 {inp['building_type']}", rows[0]["value_mm_s"])]),
+        width="stretch")
+    c2.vega_lite_chart(spec=charts.speed_chart(
+        sweep, "kbf_max", d, [("A_u", rows[1]["value_mm_s"]), ("A_o", rows[2]["value_mm_s"])]),
+        width="stretch")
+    unsure = sweep.unsure
+    n_full = int(sweep.full.sum())
+    st.caption(
+        f"{len(sweep.speeds_kmh)} speeds, {sweep.speeds_kmh[0]:g}-{sweep.speeds_kmh[-1]:g} "
+        f"km/h (the surrogate's domain), everything else as in the sidebar; the highest "
+        "speed up to which the 'max' value stays at or below the limit at every speed, "
+        "interpolated between the speeds (the tooltip: also for the band's upper edge). "
+        + (f"{n_full} speeds answered by the full solver. " if n_full else "")
+        + (f"Grey: {len(unsure)} speeds where the surrogate may miss its accuracy target "
+           "and the app would ask the full solver." if len(unsure) else ""))
+    if len(unsure) and info.has_green:
+        st.button(f"Ask the full solver for these {len(unsure)} speeds (about "
+                  f"{max(1, round(FULL_SOLVER_S * len(unsure)))} s)", key="sweep_full_button",
+                  on_click=_sweep_full_clicked, args=(key,))
+
+
+def _sweep_full_clicked(key: str) -> None:
+    st.session_state["sweep_full"] = key
+
+
 def _validate_clicked(key: str) -> None:
     st.session_state["validated"] = key
 
@@ -564,6 +656,7 @@ def page(t_start: float) -> None:
             show_validation_table(sur, full)
         show_histories(full, inp)
 
+    speed_section(info, inp, scenario)
     comparison_section(primary, inp, rows)
     batch_section(info, inp)
     ms = 1e3 * (time.perf_counter() - t_start)

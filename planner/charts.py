@@ -169,6 +169,51 @@ def batch_chart(docs: list[dict], indicator: str, distance_m: float, limits=()) 
                  description=f"{name} at {distance_m:g} m: the list")
 
 
+SWEEP_SOURCES = {"surrogate": "#4c78a8", "surrogate, unsure (the app would ask the full solver)":
+                 "#bab0ac", "full solver": "#f58518"}
+
+
+def speed_chart(sweep, indicator: str, distance_m: float, limits=()) -> dict:
+    """A :class:`planner.core.SpeedSweep`: the "max" component at ``distance_m`` versus
+    speed, the surrogate's band around it, a point per speed coloured by who answered
+    (grey: the surrogate where the app's rule would send the scenario to the full solver),
+    the limits as rules."""
+    from planner.core import sweep_values
+
+    _, name = INDICATORS[indicator]
+    v, lo, hi = sweep_values(sweep, indicator, distance_m)
+    who = list(SWEEP_SOURCES)
+    rows = [{"speed_kmh": float(s), "value": float(a), "lo": float(b), "hi": float(c),
+             "source": who[2] if full else who[0] if ok else who[1]}
+            for s, a, b, c, ok, full in zip(sweep.speeds_kmh, v, lo, hi, sweep.answered,
+                                            sweep.full, strict=True) if np.isfinite(a)]
+    x = {"field": "speed_kmh", "type": "quantitative", "title": "speed (km/h)",
+         "scale": {"domain": [float(sweep.speeds_kmh[0]), float(sweep.speeds_kmh[-1])],
+                   "nice": False}}
+    band = {"data": {"values": rows},
+            "mark": {"type": "area", "opacity": 0.18, "color": "#000000"},
+            "encoding": {"x": x, "y": _y_log("", "lo"), "y2": {"field": "hi"}}}
+    line = {"data": {"values": rows}, "mark": {"type": "line", "color": "#000000"},
+            "encoding": {"x": x, "y": _y_log(f"{name} at {distance_m:g} m (mm/s)")}}
+    points = {
+        "data": {"values": rows},
+        "mark": {"type": "point", "filled": True, "size": 40},
+        "encoding": {
+            "x": x, "y": _y_log(f"{name} at {distance_m:g} m (mm/s)"),
+            "color": {"field": "source", "type": "nominal",
+                      "scale": {"domain": who, "range": list(SWEEP_SOURCES.values())},
+                      "legend": {"title": "answered by", "orient": "bottom",
+                                 "direction": "vertical", "labelLimit": 420}},
+            "tooltip": [{"field": "speed_kmh", "type": "quantitative", "title": "km/h"},
+                        {"field": "source", "type": "nominal"},
+                        {"field": "value", "type": "quantitative", "format": ".3g",
+                         "title": "mm/s"}],
+        },
+    }
+    return _spec([band, line, points, _limit_layer(limits)], None,
+                  description=f"{name} at {distance_m:g} m versus speed")
+
+
 def _component_lines(x, ys, xfield: str, xtitle: str, ytitle: str, title: str) -> dict:
     rows = [{xfield: float(xv), "value": float(yv), "component": c}
             for i, c in enumerate(("x", "y", "z")) for xv, yv in zip(x, ys[i], strict=True)]

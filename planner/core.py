@@ -12,7 +12,9 @@
 * the full-solver estimate (``highfi.pipeline.run``) with velocity histories at every
   receiver of the Green's function;
 * DIN 4150-3 / DIN 4150-2 limits and the distance beyond which each one is met;
-* tables for the CSV download, and the summary of a list of scenarios (one row each).
+* tables for the CSV download, and the summary of a list of scenarios (one row each);
+* the current scenario at every speed of the surrogate's domain, and the highest speed at
+  which each limit is met at the distance of interest (``speed_sweep``, ``speed_limit``).
 
 Everything works on the result document of DESIGN.md section 4 (mm/s), over the
 distances the result itself carries (the surrogate's 2-24 m, or the Green's function's).
@@ -23,7 +25,7 @@ from __future__ import annotations
 import json
 import math
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -53,6 +55,8 @@ __all__ = [
     "value_at",
     "assessment", "result_frame", "comparison_frame", "spectrum", "history_frequency_hz",
     "file_stamp", "retrain_command", "missing_green_message",
+    "SpeedSweep", "SpeedCheck", "sweep_speeds_kmh", "speed_sweep", "sweep_values",
+    "speed_limit", "speed_assessment",
 ]
 
 SHAPES = ("flat-top", "half-sine", "watts")
@@ -64,6 +68,7 @@ DEFAULT_INPUTS = {"soil": "ducarne2017", "vehicle": "volvo-fl6", "shape": "flat-
 # members, about a relative uncertainty) of PPV or KB_F,max "max" exceeds this anywhere.
 DEFAULT_MAX_UNCERTAINTY = 0.10
 BAND_SIGMAS = 2.0  # band of a checkpoint without a calibrated interval: x exp(+-2 spread)
+SWEEP_STEP_KMH = 1.0  # the speed sweep's step
 
 
 # ---------------------------------------------------------------------------- soils
@@ -407,6 +412,20 @@ def band_limit_range(distances_m, values, half_width_ln, limit: float
             limit_distance(distances_m, v * np.exp(h), limit))
 
 
+def _limits(building_type: str, frequency_hz: float, area: str, period: str) -> list[tuple]:
+    """(name, for what, indicator, value in mm/s, meaning) of each limit the app checks."""
+    g = float(din4150_3_guideline_ppv_mm_s(building_type, frequency_hz))
+    lim2 = din4150_2_limits(area, period)
+    return [
+        ("DIN 4150-3 guideline PPV", f"{building_type} building, {frequency_hz:g} Hz",
+         "ppv", g, "short-term vibration: no damage expected below it"),
+        ("DIN 4150-2 A_u", f"{area} area, {period}", "kbf_max", lim2["A_u"],
+         "KB_F,max below it: requirement met"),
+        ("DIN 4150-2 A_o", f"{area} area, {period}", "kbf_max", lim2["A_o"],
+         "KB_F,max above it: not met; between A_u and A_o the KB_FTr <= A_r assessment decides"),
+    ]
+
+
 def assessment(doc: dict, building_type: str, frequency_hz: float, area: str,
                period: str, band: dict | None = None) -> list[dict]:
     """The DIN 4150-3 guideline PPV (against PPV "max") and DIN 4150-2 A_u, A_o (against
@@ -414,17 +433,8 @@ def assessment(doc: dict, building_type: str, frequency_hz: float, area: str,
     (:class:`Estimate`), also the range of that distance over the band (``"range"``: the
     :class:`LimitCheck` of its lower and upper edge, and in the ``"where"`` text)."""
     d = doc["distances_m"]
-    g = float(din4150_3_guideline_ppv_mm_s(building_type, frequency_hz))
-    lim2 = din4150_2_limits(area, period)
     rows = []
-    for name, what, ind, value, meaning in (
-        ("DIN 4150-3 guideline PPV", f"{building_type} building, {frequency_hz:g} Hz",
-         "ppv", g, "short-term vibration: no damage expected below it"),
-        ("DIN 4150-2 A_u", f"{area} area, {period}", "kbf_max", lim2["A_u"],
-         "KB_F,max below it: requirement met"),
-        ("DIN 4150-2 A_o", f"{area} area, {period}", "kbf_max", lim2["A_o"],
-         "KB_F,max above it: not met; between A_u and A_o the KB_FTr <= A_r assessment decides"),
-    ):
+    for name, what, ind, value, meaning in _limits(building_type, frequency_hz, area, period):
         key, ind_name = INDICATORS[ind]
         chk = limit_distance(d, doc[key]["max"], value)
         row = {"limit": name, "for": what, "indicator": ind_name, "value_mm_s": value,
@@ -436,6 +446,147 @@ def assessment(doc: dict, building_type: str, frequency_hz: float, area: str,
             if (lo.status, lo.distance_m) != (hi.status, hi.distance_m):
                 row["where"] += f" (over the band: {where_short(lo)} to {where_short(hi)})"
         rows.append(row)
+    return rows
+
+
+# ---------------------------------------------------------------------------- speed sweep
+
+@dataclass
+class SpeedSweep:
+    """One scenario at every speed of ``speeds_kmh`` (ascending): its result documents
+    (``docs``: the surrogate's, each replaced by the full solver's once that is computed,
+    ``full``), the surrogate's band of each (:class:`Estimate`'s ``band``), where the
+    app's rule lets the surrogate answer (``answered``: domain, spread threshold, accuracy
+    gate; :func:`app_answers`) and where the scenario is in the surrogate's domain."""
+
+    speeds_kmh: np.ndarray
+    docs: list[dict]
+    bands: list[dict]
+    answered: np.ndarray
+    full: np.ndarray
+    in_domain: np.ndarray
+
+    def with_full_solver(self, k: int, doc: dict) -> None:
+        """Take the full solver's document for speed ``k``."""
+        self.docs[k], self.full[k] = doc, True
+
+    @property
+    def unsure(self) -> np.ndarray:
+        """Indices of the speeds the app would send to the full solver and that still
+        have the surrogate's numbers."""
+        return np.flatnonzero(~self.answered & ~self.full)
+
+
+def sweep_speeds_kmh(bounds: dict, step_kmh: float = SWEEP_STEP_KMH) -> np.ndarray:
+    """The speeds (km/h) of a sweep over a surrogate's speed range ``bounds["speed_m_s"]``:
+    whole multiples of ``step_kmh`` inside it, and both ends."""
+    lo, hi = (3.6 * float(b) for b in bounds["speed_m_s"])
+    inner = np.arange(math.ceil(lo / step_kmh), math.floor(hi / step_kmh) + 1) * step_kmh
+    return np.unique(np.round(np.concatenate([[lo], inner, [hi]]), 9))
+
+
+def speed_sweep(model, scenario: Scenario, speeds_kmh,
+                max_uncertainty: float = DEFAULT_MAX_UNCERTAINTY,
+                accuracy_gate: bool = True) -> SpeedSweep:
+    """``scenario`` at each speed of ``speeds_kmh`` (everything else kept), by the
+    surrogate in one batch, with the app's rule for each speed."""
+    from surrogate import domain
+
+    speeds = np.asarray(speeds_kmh, dtype=float)
+    scenarios = [replace(scenario, speed_m_s=float(v) / 3.6) for v in speeds]
+    results, pred = model.predict_with_arrays(scenarios)
+    n = len(scenarios)
+    shape = (n, len(domain.INDICATORS), len(domain.OUT_COMPONENTS), len(domain.DISTANCES))
+    half = pred.half_width_ln if pred.half_width_ln is not None else BAND_SIGMAS * pred.spread
+    half = half.reshape(shape)[:, :, domain.OUT_COMPONENTS.index("max")]
+    bands = [{"ppv_rel": h[0].tolist(), "kbf_max_rel": h[1].tolist()} for h in half]
+    return SpeedSweep(speeds, [r.to_dict() for r in results], bands,
+                      app_answers(model, pred, max_uncertainty, accuracy_gate),
+                      np.zeros(n, dtype=bool), np.asarray(pred.in_domain, dtype=bool))
+
+
+def sweep_values(sweep: SpeedSweep, indicator: str, distance_m: float
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(value, band's lower edge, upper edge), each (n,) mm/s: the "max" component of
+    ``indicator`` at ``distance_m`` (log-log interpolated) at every speed; a full-solver
+    document has no band (its edges are its value). NaN where a result does not reach
+    ``distance_m``."""
+    key = INDICATORS[indicator][0]
+    out = np.full((3, len(sweep.docs)), np.nan)
+    for k, (doc, band) in enumerate(zip(sweep.docs, sweep.bands, strict=True)):
+        v = value_at(doc["distances_m"], doc[key]["max"], distance_m)
+        if v is None:
+            continue
+        h = 0.0 if sweep.full[k] else float(np.interp(
+            math.log(distance_m), np.log(doc["distances_m"]), band[f"{indicator}_rel"]))
+        out[:, k] = v, v * math.exp(-h), v * math.exp(h)
+    return out[0], out[1], out[2]
+
+
+@dataclass(frozen=True)
+class SpeedCheck:
+    """Where a limit is met along a speed sweep at one distance. ``status``: "all" (met at
+    every speed of the sweep), "none" (exceeded at the slowest already) or "up_to" (met at
+    every speed up to ``speed_kmh``, interpolated log-linearly between the sweep's speeds);
+    ``above``: whether it is met again at some faster speed (the indicators do not always
+    grow with the speed); ``range_kmh``: the sweep's speeds."""
+
+    status: str
+    speed_kmh: float | None
+    range_kmh: tuple[float, float]
+    above: bool = False
+
+    def text(self) -> str:
+        lo, hi = self.range_kmh
+        if self.status == "all":
+            return f"met at every speed from {lo:g} to {hi:g} km/h"
+        if self.status == "none":
+            return f"exceeded already at {lo:g} km/h"
+        return (f"met up to {self.speed_kmh:.1f} km/h"
+                + (" (and again at some faster speeds)" if self.above else ""))
+
+    def short(self) -> str:
+        lo, hi = self.range_kmh
+        if self.status == "all":
+            return f">= {hi:g} km/h"
+        if self.status == "none":
+            return f"< {lo:g} km/h"
+        return f"{self.speed_kmh:.1f} km/h"
+
+
+def speed_limit(speeds_kmh, values, limit: float) -> SpeedCheck:
+    """The highest speed up to which ``values`` (mm/s, one per speed of an ascending
+    sweep) stay at or below ``limit`` at every speed (NaN values are skipped)."""
+    v = np.asarray(values, dtype=float)
+    s = np.asarray(speeds_kmh, dtype=float)
+    ok = np.isfinite(v)
+    s, v = s[ok], v[ok]
+    if s.size == 0:
+        raise InputError("speed_limit: no value to check (the results do not reach the "
+                         "distance)")
+    rng = (float(s[0]), float(s[-1]))
+    over = np.flatnonzero(v > limit)
+    if over.size == 0:
+        return SpeedCheck("all", None, rng)
+    k = int(over[0])
+    if k == 0:
+        return SpeedCheck("none", None, rng, above=bool(np.any(v <= limit)))
+    a, b = math.log(v[k - 1]), math.log(v[k])
+    frac = (math.log(limit) - a) / (b - a)
+    return SpeedCheck("up_to", float(s[k - 1] + frac * (s[k] - s[k - 1])), rng,
+                      above=bool(np.any(v[k:] <= limit)))
+
+
+def speed_assessment(sweep: SpeedSweep, distance_m: float, building_type: str,
+                     frequency_hz: float, area: str, period: str) -> list[dict]:
+    """For each limit of :func:`assessment`: the highest speed at which it is met at
+    ``distance_m``, for the sweep's values and for the upper edge of its band."""
+    rows = []
+    for name, _, ind, value, _ in _limits(building_type, frequency_hz, area, period):
+        v, _, hi = sweep_values(sweep, ind, distance_m)
+        rows.append({"limit": name, "indicator": INDICATORS[ind][1], "value_mm_s": value,
+                     "check": speed_limit(sweep.speeds_kmh, v, value),
+                     "check_band": speed_limit(sweep.speeds_kmh, hi, value)})
     return rows
 
 

@@ -399,7 +399,8 @@ def test_models_green_functions_and_results_are_cached(demo_dir, tmp_path, monke
     at.number_input(key="height_mm").set_value(54.0).run()
     at.number_input(key="height_mm").set_value(250.0).run()
     assert not at.exception
-    assert counts == {"load_model": 1, "load_green": 1, "predict": 3}  # 30, 40, 250 mm
+    # the page: 30, 40 km/h and 250 mm; the speed sweep: once per hump (54 and 250 mm)
+    assert counts == {"load_model": 1, "load_green": 1, "predict": 5}
 
 
 def test_model_without_green_functions_out_of_domain_is_flagged(demo_dir, tmp_path,
@@ -495,3 +496,105 @@ def test_a_bad_csv_file_is_explained(data, content, expected):
     assert not at.get("button") or "batch_run" not in [b.key for b in at.button]
     assert doc(at)["source"] == "surrogate"   # the page above still works
     assert not at.exception
+
+
+def test_speed_sweep_is_the_page_answer_at_every_speed(demo_dir):
+    """core.speed_sweep (one batch over the speeds) gives at each speed the document, the
+    band and the decision of the page's own answer for that scenario alone
+    (core.surrogate_estimate), with the app's threshold or a tiny one."""
+    from dataclasses import replace
+
+    from planner import core
+    from surrogate import load_model
+
+    model = load_model(demo_dir / "models" / "ducarne2017")
+    base = core.build_scenario(dict(core.DEFAULT_INPUTS))
+    speeds = core.sweep_speeds_kmh(model.bounds, step_kmh=7.5)
+    for max_unc in (core.DEFAULT_MAX_UNCERTAINTY, 1e-6):
+        sweep = core.speed_sweep(model, base, speeds, max_unc)
+        assert sweep.speeds_kmh.tolist() == speeds.tolist() and not sweep.full.any()
+        for k, v in enumerate(speeds):
+            est = core.surrogate_estimate(model, replace(base, speed_m_s=v / 3.6), max_unc)
+            got, want = sweep.docs[k], est.doc
+            assert got["scenario"] == want["scenario"]
+            for key in ("ppv_mm_s", "kbf_max_mm_s"):   # 6 significant digits each
+                for c in want[key]:
+                    assert got[key][c] == pytest.approx(want[key][c], rel=1e-5)
+            for key in est.band:
+                # (float32 members: the batch's spreads differ in the 5th digit)
+                assert sweep.bands[k][key] == pytest.approx(est.band[key], abs=1e-4)
+            assert bool(sweep.answered[k]) == est.trusted
+    assert not sweep.answered.any()   # the tiny threshold: the full solver for every speed
+
+
+def test_speed_sweep_section_and_the_full_solver_for_its_unsure_speeds(demo_dir, tmp_path,
+                                                                       monkeypatch, calls):
+    """The section's charts are the sweep's values at the distance of interest and its
+    metrics where each limit stops being met (core.speed_limit of those values). A speed
+    change does not predict the sweep again. With a gate that answers half the speeds, the
+    button runs the full solver for the other half only, and the sweep then holds the
+    documents highfi.pipeline.run gives."""
+    from dataclasses import replace
+
+    from planner import core
+    from surrogate import domain, load_model
+    from surrogate.gate import Gate, score_name
+    from surrogate.predict import SurrogateModel
+
+    root = _copy_data(demo_dir, tmp_path, model=True)   # its own cache keys
+    mdir = root / "models" / "ducarne2017"
+    model = load_model(mdir)
+    base = core.build_scenario(dict(core.DEFAULT_INPUTS))
+    speeds = core.sweep_speeds_kmh(model.bounds)
+    pred = model.predict_arrays(*domain.scenario_inputs(
+        [replace(base, speed_m_s=v / 3.6) for v in speeds]))
+    name = score_name(pred)
+    scores = Gate(name, 0.0).score_of(pred)
+    meta = json.loads((mdir / "meta.json").read_text(encoding="utf-8"))
+    meta["gate"] = {"score": name, "threshold": float(np.median(scores))}
+    (mdir / "meta.json").write_text(json.dumps(meta), encoding="utf-8")
+    monkeypatch.setenv("HUMPVIB_DATA_DIR", str(root))
+    sweep = core.speed_sweep(load_model(mdir), base, speeds)   # with the gate
+    unsure = sweep.unsure
+    n_pred = [0]
+    real = SurrogateModel.predict_with_arrays
+
+    def counted(self, scenarios):
+        n_pred[0] += 1
+        return real(self, scenarios)
+
+    monkeypatch.setattr(SurrogateModel, "predict_with_arrays", counted)
+    at = run_app(distance_m=3.0, speed_kmh=31.0)
+    assert 0 < unsure.size < speeds.size and n_pred[0] == 2   # the page, the sweep
+    specs = [c for c in charts(at) if "versus speed" in c.get("description", "")]
+    assert len(specs) == 2
+    kbf = next(c for c in specs if c["description"].startswith("KB_F,max"))
+    v, lo, hi = core.sweep_values(sweep, "kbf_max", 3.0)
+    pts = next(la for la in kbf["layer"] if la["mark"]["type"] == "point")["data"]["values"]
+    assert [p["value"] for p in pts] == pytest.approx(v.tolist())
+    grey = [p["speed_kmh"] for p in pts if p["source"].startswith("surrogate, unsure")]
+    assert grey == pytest.approx(speeds[unsure].tolist())
+    m = metrics(at)
+    a_u = core.din4150_2_limits("residential", "night")["A_u"]
+    want = core.speed_limit(speeds, v, a_u).short()
+    assert m["DIN 4150-2 A_u (0.1 mm/s) at 3 m met up to"] == want
+    at.number_input(key="speed_kmh").set_value(35.0).run()   # the same hump: no new sweep
+    assert n_pred[0] == 3 and not at.exception
+    button = at.button(key="sweep_full_button")
+    assert f"these {unsure.size} speeds" in button.label
+    calls.clear()
+    button.click().run()
+    assert not at.exception and not at.error
+    assert sorted(round(a[0].speed_m_s * 3.6, 6) for a in calls) == pytest.approx(
+        sorted(speeds[unsure].tolist()))
+    pts = next(la for la in next(
+        c for c in charts(at) if c.get("description", "").startswith("KB_F,max")
+        and "versus speed" in c["description"])["layer"]
+        if la["mark"]["type"] == "point")["data"]["values"]
+    for k in unsure:
+        ref = REAL_RUN(replace(base, speed_m_s=float(speeds[k]) / 3.6)).to_dict()
+        val = core.value_at(ref["distances_m"], ref["kbf_max_mm_s"]["max"], 3.0)
+        p = next(p for p in pts if p["speed_kmh"] == pytest.approx(speeds[k]))
+        assert p["source"] == "full solver" and p["value"] == pytest.approx(val, rel=1e-12)
+    assert f"{unsure.size} speeds answered by the full solver" in texts(at.caption)
+    assert not [b for b in at.button if b.key == "sweep_full_button"]

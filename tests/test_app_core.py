@@ -115,3 +115,63 @@ def test_result_frame_and_charts_are_plain_data():
     assert core.history_frequency_hz(t, v) == pytest.approx(12.0, rel=0.05)
     json.dumps(charts.history_chart(t, v, 8.0))
     json.dumps(charts.spectrum_chart(t, v, 8.0))
+
+
+def test_sweep_speeds_cover_the_domain_with_both_ends():
+    v = core.sweep_speeds_kmh({"speed_m_s": (10 / 3.6, 70 / 3.6)})
+    assert v.tolist() == pytest.approx(list(range(10, 71)))
+    v = core.sweep_speeds_kmh({"speed_m_s": (10.5 / 3.6, 69.5 / 3.6)}, step_kmh=2.0)
+    assert v[0] == pytest.approx(10.5) and v[-1] == pytest.approx(69.5)
+    assert v[1:-1].tolist() == pytest.approx(list(range(12, 69, 2)))
+    assert np.all(np.diff(v) > 0)
+
+
+def test_speed_limit_is_exact_for_an_exponential_growth():
+    """v = 0.05 mm/s x exp(s / 20 km/h): v = 0.1 mm/s at s = 20 ln 2 = 13.86 km/h, which the
+    log-linear interpolation between the sweep's speeds gives exactly."""
+    s = np.arange(10.0, 71.0)
+    v = 0.05 * np.exp(s / 20.0)
+    chk = core.speed_limit(s, v, 0.1)
+    assert chk.status == "up_to" and chk.speed_kmh == pytest.approx(20 * math.log(2))
+    assert not chk.above and chk.short() == "13.9 km/h"
+    assert chk.text() == "met up to 13.9 km/h"
+    assert core.speed_limit(s, v, 100.0).short() == ">= 70 km/h"
+    assert core.speed_limit(s, v, 0.01).text() == "exceeded already at 10 km/h"
+    # a dip above the first exceedance: met again at faster speeds, said so
+    w = v.copy()
+    w[40:45] = 0.01
+    chk = core.speed_limit(s, w, 0.1)
+    assert chk.speed_kmh == pytest.approx(20 * math.log(2)) and chk.above
+    assert "again at some faster speeds" in chk.text()
+    # speeds whose result does not reach the distance (NaN) are left out
+    w = v.copy()
+    w[:3] = np.nan
+    chk = core.speed_limit(s, w, 0.1)
+    assert chk.range_kmh == (13.0, 70.0) and chk.speed_kmh == pytest.approx(20 * math.log(2))
+    w[3] = 0.2
+    assert core.speed_limit(s, w, 0.1).status == "none"
+    with pytest.raises(InputError, match="no value"):
+        core.speed_limit(s, np.full(s.size, np.nan), 0.1)
+
+
+def test_sweep_values_interpolate_the_band_and_a_full_solver_answer_has_none():
+    """Two speeds; KB_F,max = 1 mm/s x (2 m / r) at the first, twice that at the second;
+    band ln 1.1 at 2 m and ln 1.3 at 8 m, so ln sqrt(1.1 x 1.3) at 4 m (linear in ln r)."""
+    d = [2.0, 8.0]
+    docs = [{"distances_m": d, "ppv_mm_s": {"max": [1.0, 0.25]},
+             "kbf_max_mm_s": {"max": [f * 2 / r for r in d]}} for f in (1.0, 2.0)]
+    band = {"ppv_rel": [0.0, 0.0], "kbf_max_rel": [math.log(1.1), math.log(1.3)]}
+    sweep = core.SpeedSweep(np.array([20.0, 30.0]), docs, [band, band],
+                            np.array([True, True]), np.array([False, False]),
+                            np.array([True, True]))
+    v, lo, hi = core.sweep_values(sweep, "kbf_max", 4.0)
+    assert v == pytest.approx([0.5, 1.0])
+    f = math.sqrt(1.1 * 1.3)
+    assert hi / v == pytest.approx([f, f]) and v / lo == pytest.approx([f, f])
+    sweep.with_full_solver(1, docs[1])
+    v, lo, hi = core.sweep_values(sweep, "kbf_max", 4.0)
+    assert (lo[1], hi[1]) == (v[1], v[1]) and sweep.unsure.size == 0
+    assert np.isnan(core.sweep_values(sweep, "kbf_max", 10.0)[0]).all()   # beyond 8 m
+    rows = core.speed_assessment(sweep, 4.0, "residential", 10.0, "residential", "night")
+    a_u = next(r for r in rows if r["limit"] == "DIN 4150-2 A_u")   # 0.1 mm/s
+    assert a_u["check"].status == "none" and a_u["check_band"].status == "none"
