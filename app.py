@@ -521,8 +521,9 @@ def speed_section(info: core.SoilInfo, inp: dict, scenario: core.Scenario) -> No
         "speed up to which the 'max' value stays at or below the limit at every speed, "
         "interpolated between the speeds (the tooltip: also for the band's upper edge). "
         + (f"{n_full} speeds answered by the full solver. " if n_full else "")
-        + (f"Grey: {len(unsure)} speeds where the surrogate may miss its accuracy target "
-           "and the app would ask the full solver." if len(unsure) else ""))
+        + (f"Grey ('surrogate, unsure'): {len(unsure)} speeds where the surrogate may miss "
+           "its accuracy target and the app would ask the full solver." if len(unsure)
+           else ""))
     if len(unsure) and info.has_green:
         st.button(f"Ask the full solver for these {len(unsure)} speeds (about "
                   f"{max(1, round(FULL_SOLVER_S * len(unsure)))} s)", key="sweep_full_button",

@@ -169,8 +169,8 @@ def batch_chart(docs: list[dict], indicator: str, distance_m: float, limits=()) 
                  description=f"{name} at {distance_m:g} m: the list")
 
 
-SWEEP_SOURCES = {"surrogate": "#4c78a8", "surrogate, unsure (the app would ask the full solver)":
-                 "#bab0ac", "full solver": "#f58518"}
+SWEEP_SOURCES = {"surrogate": "#4c78a8", "surrogate, unsure": "#bab0ac",
+                 "full solver": "#f58518"}
 
 
 def speed_chart(sweep, indicator: str, distance_m: float, limits=()) -> dict:
@@ -202,8 +202,7 @@ def speed_chart(sweep, indicator: str, distance_m: float, limits=()) -> dict:
             "x": x, "y": _y_log(f"{name} at {distance_m:g} m (mm/s)"),
             "color": {"field": "source", "type": "nominal",
                       "scale": {"domain": who, "range": list(SWEEP_SOURCES.values())},
-                      "legend": {"title": "answered by", "orient": "bottom",
-                                 "direction": "vertical", "labelLimit": 420}},
+                      "legend": {"title": "answered by", "orient": "bottom"}},
             "tooltip": [{"field": "speed_kmh", "type": "quantitative", "title": "km/h"},
                         {"field": "source", "type": "nominal"},
                         {"field": "value", "type": "quantitative", "format": ".3g",
