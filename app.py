@@ -493,11 +493,13 @@ def speed_section(info: core.SoilInfo, inp: dict, scenario: core.Scenario) -> No
         todo = sweep.unsure
         bar = st.progress(0.0, text=f"full solver: 0 of {len(todo)} speeds")
         gstamp = core.file_stamp(info.green_file)
+        docs = {}
         for i, k in enumerate(todo, start=1):
             s_k = replace(scenario, speed_m_s=float(sweep.speeds_kmh[k]) / 3.6)
-            sweep.with_full_solver(int(k), full_solver_doc(core.scenario_key(s_k), gstamp))
+            docs[int(k)] = full_solver_doc(core.scenario_key(s_k), gstamp)
             bar.progress(i / len(todo), text=f"full solver: {i} of {len(todo)} speeds")
         bar.empty()
+        sweep = sweep.with_full_solver(docs)
     rows = core.speed_assessment(sweep, d, inp["building_type"], inp["frequency_hz"],
                                  inp["area"], inp["period"])
     cols = st.columns(3)

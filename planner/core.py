@@ -451,7 +451,7 @@ def assessment(doc: dict, building_type: str, frequency_hz: float, area: str,
 
 # ---------------------------------------------------------------------------- speed sweep
 
-@dataclass
+@dataclass(frozen=True)
 class SpeedSweep:
     """One scenario at every speed of ``speeds_kmh`` (ascending): its result documents
     (``docs``: the surrogate's, each replaced by the full solver's once that is computed,
@@ -466,9 +466,13 @@ class SpeedSweep:
     full: np.ndarray
     in_domain: np.ndarray
 
-    def with_full_solver(self, k: int, doc: dict) -> None:
-        """Take the full solver's document for speed ``k``."""
-        self.docs[k], self.full[k] = doc, True
+    def with_full_solver(self, docs: dict[int, dict]) -> SpeedSweep:
+        """The sweep with the full solver's documents ``{speed index: document}``."""
+        new = list(self.docs)
+        full = self.full.copy()
+        for k, doc in docs.items():
+            new[k], full[k] = doc, True
+        return replace(self, docs=new, full=full)
 
     @property
     def unsure(self) -> np.ndarray:
@@ -541,7 +545,8 @@ class SpeedCheck:
         if self.status == "all":
             return f"met at every speed from {lo:g} to {hi:g} km/h"
         if self.status == "none":
-            return f"exceeded already at {lo:g} km/h"
+            return (f"exceeded already at {lo:g} km/h"
+                    + (" (met at some faster speeds)" if self.above else ""))
         return (f"met up to {self.speed_kmh:.1f} km/h"
                 + (" (and again at some faster speeds)" if self.above else ""))
 

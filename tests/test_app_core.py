@@ -149,7 +149,11 @@ def test_speed_limit_is_exact_for_an_exponential_growth():
     chk = core.speed_limit(s, w, 0.1)
     assert chk.range_kmh == (13.0, 70.0) and chk.speed_kmh == pytest.approx(20 * math.log(2))
     w[3] = 0.2
-    assert core.speed_limit(s, w, 0.1).status == "none"
+    assert core.speed_limit(s, w, 0.1).text() == "exceeded already at 13 km/h"
+    w[40:45] = 0.01
+    chk = core.speed_limit(s, w, 0.1)
+    assert chk.status == "none"
+    assert chk.text() == "exceeded already at 13 km/h (met at some faster speeds)"
     with pytest.raises(InputError, match="no value"):
         core.speed_limit(s, np.full(s.size, np.nan), 0.1)
 
@@ -168,7 +172,7 @@ def test_sweep_values_interpolate_the_band_and_a_full_solver_answer_has_none():
     assert v == pytest.approx([0.5, 1.0])
     f = math.sqrt(1.1 * 1.3)
     assert hi / v == pytest.approx([f, f]) and v / lo == pytest.approx([f, f])
-    sweep.with_full_solver(1, docs[1])
+    sweep = sweep.with_full_solver({1: docs[1]})
     v, lo, hi = core.sweep_values(sweep, "kbf_max", 4.0)
     assert (lo[1], hi[1]) == (v[1], v[1]) and sweep.unsure.size == 0
     assert np.isnan(core.sweep_values(sweep, "kbf_max", 10.0)[0]).all()   # beyond 8 m
