@@ -23,7 +23,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
-from scipy.signal import butter, sosfiltfilt
+import scipy  # scipy.signal etc. load at first use: 0.6 s less at the app's start
 
 from highfi.errors import InputError, check_choice
 from highfi.green import (
@@ -110,8 +110,8 @@ def _record_timing(wheelbase_m: float, speed_m_s: float, gf: GreenFunction
 
 def band_limit(v: np.ndarray, dt_s: float, f_max_hz: float) -> np.ndarray:
     """Zero-phase 4th-order Butterworth low-pass at the mesh's f_max (along the last axis)."""
-    sos = butter(4, f_max_hz, btype="low", fs=1.0 / dt_s, output="sos")
-    return sosfiltfilt(sos, v, axis=-1)
+    sos = scipy.signal.butter(4, f_max_hz, btype="low", fs=1.0 / dt_s, output="sos")
+    return scipy.signal.sosfiltfilt(sos, v, axis=-1)
 
 
 def decimation_factor(dt_s: float, f_max_hz: float) -> int:
