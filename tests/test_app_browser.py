@@ -67,6 +67,34 @@ def wait_chart_changes(page, before: bytes, timeout_s: float = 20.0) -> bytes:
     return png
 
 
+def test_the_speed_sweep_is_drawn(server, browser, tmp_path):
+    """'How fast?': its three "met up to" figures and its two charts (after the page's
+    two), drawn: each chart's image holds the points' three colours' worth of shades (a
+    blank or axes-only chart has a few grey ones)."""
+    import io
+
+    from PIL import Image
+    page = browser.new_page(viewport={"width": 1500, "height": 2400})
+    page.goto(server)
+    page.get_by_text("How fast? The limits at 8 m versus speed").wait_for(timeout=90_000)
+    labels = page.locator('[data-testid="stMetricLabel"]').all_inner_texts()
+    assert sum("met up to" in t for t in labels) == 3, labels
+    values = metric_values(page)
+    assert all(re.search(r"km/h$", v) for v in values[-3:]), values
+    charts = page.locator('[data-testid="stVegaLiteChart"]')
+    assert charts.count() >= 4
+    for i in (2, 3):
+        charts.nth(i).locator("canvas, svg").first.wait_for(state="visible")
+    page.wait_for_timeout(500)  # let vega draw
+    for i in (2, 3):
+        img = Image.open(io.BytesIO(charts.nth(i).screenshot())).convert("RGB")
+        colours = {c for _, c in img.getcolors(maxcolors=1 << 20)}
+        blue = sum(1 for r, g, b in colours if b > r + 40 and b > g + 10)  # the points
+        assert blue >= 3, f"chart {i}: no blue points drawn ({len(colours)} colours)"
+    page.screenshot(path=str(tmp_path / "app_speed.png"), full_page=True)
+    assert page.locator('[data-testid="stException"]').count() == 0
+
+
 def test_change_speed_updates_numbers_and_chart(server, browser, tmp_path):
     page = browser.new_page(viewport={"width": 1500, "height": 1400})
     t0 = time.perf_counter()
