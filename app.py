@@ -489,15 +489,20 @@ def speed_section(info: core.SoilInfo, inp: dict, scenario: core.Scenario) -> No
         st.caption("The speed sweep needs a scenario inside the surrogate's domain (apart "
                    "from the speed): see the reasons above.")
         return
-    if ss.get("sweep_full") == key and info.has_green:
+    asked = [key, max_unc, gate]   # what the button was pressed for
+    if ss.get("sweep_full") == asked and info.has_green:
         todo = sweep.unsure
         bar = st.progress(0.0, text=f"full solver: 0 of {len(todo)} speeds")
         gstamp = core.file_stamp(info.green_file)
         docs = {}
-        for i, k in enumerate(todo, start=1):
-            s_k = replace(scenario, speed_m_s=float(sweep.speeds_kmh[k]) / 3.6)
-            docs[int(k)] = full_solver_doc(core.scenario_key(s_k), gstamp)
-            bar.progress(i / len(todo), text=f"full solver: {i} of {len(todo)} speeds")
+        try:
+            for i, k in enumerate(todo, start=1):
+                s_k = replace(scenario, speed_m_s=float(sweep.speeds_kmh[k]) / 3.6)
+                docs[int(k)] = full_solver_doc(core.scenario_key(s_k), gstamp)
+                bar.progress(i / len(todo), text=f"full solver: {i} of {len(todo)} speeds")
+        except Exception as exc:  # noqa: BLE001 - keep what was computed, and the page
+            st.warning(f"The full solver stopped at {sweep.speeds_kmh[k]:g} km/h "
+                       f"({type(exc).__name__}: {exc}); the speeds before it are shown.")
         bar.empty()
         sweep = sweep.with_full_solver(docs)
     rows = core.speed_assessment(sweep, d, inp["building_type"], inp["frequency_hz"],
@@ -529,11 +534,11 @@ def speed_section(info: core.SoilInfo, inp: dict, scenario: core.Scenario) -> No
     if len(unsure) and info.has_green:
         st.button(f"Ask the full solver for these {len(unsure)} speeds (about "
                   f"{max(1, round(FULL_SOLVER_S * len(unsure)))} s)", key="sweep_full_button",
-                  on_click=_sweep_full_clicked, args=(key,))
+                  on_click=_sweep_full_clicked, args=(asked,))
 
 
-def _sweep_full_clicked(key: str) -> None:
-    st.session_state["sweep_full"] = key
+def _sweep_full_clicked(asked: list) -> None:
+    st.session_state["sweep_full"] = asked
 
 
 def _validate_clicked(key: str) -> None:
