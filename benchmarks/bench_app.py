@@ -10,8 +10,9 @@ Prints medians of
 2. after a widget change (the speed, a new value each time, so never from the cache):
    the server-side time of the script run (measured by the app itself and shown at the
    bottom of the page), and the browser round trip until the new number is on the page;
-3. the same server-side time through streamlit's AppTest (no browser), and (AppTest)
-   after a change to a scenario the model's accuracy gate sends to the full solver
+3. the same server-side time through streamlit's AppTest (no browser), after a change of
+   the hump's height (the "How fast?" speed sweep computed again too), and after a change
+   to a scenario the model's accuracy gate sends to the full solver
    (``surrogate gate``): what a planner waits for in about a quarter of the scenarios.
 Targets (issue 6): first estimate <= 5 s; new estimate after a widget change <= 300 ms
 server-side.
@@ -171,8 +172,16 @@ def apptest_bench(data: Path, repeat: int) -> dict:
         wall_ms.append(1e3 * (time.perf_counter() - t0))
         script_ms.append(at.session_state["last_run_ms"])
         assert at.session_state["current_doc"]["source"] == "surrogate", "not a surrogate run"
+    # a new hump height: the page's estimate and the speed sweep ("How fast?", 61 speeds in
+    # one batch) both computed again (a speed change reuses the sweep)
+    hump_ms = []
+    for i in range(repeat):
+        at.number_input(key="height_mm").set_value(60.0 + 2.5 * i)
+        at.run()
+        hump_ms.append(at.session_state["last_run_ms"])
+        assert at.session_state["current_doc"]["source"] == "surrogate", "not a surrogate run"
     out = {"apptest_first_run_s": first, "apptest_change_script_ms": script_ms,
-           "apptest_change_wall_ms": wall_ms}
+           "apptest_change_wall_ms": wall_ms, "apptest_hump_change_script_ms": hump_ms}
     # scenarios the accuracy gate sends to the full solver (slow crossings of long
     # half-sine humps, where the surrogate's interval is widest); a model without a gate
     # answers them itself, and they are then not counted
@@ -221,6 +230,8 @@ def main(argv=None) -> None:
     print(f"AppTest: first run {res['apptest_first_run_s']:.2f} s; widget change, script "
           f"time (median) {med(res['apptest_change_script_ms']):.0f} ms, at.run() wall "
           f"(median) {med(res['apptest_change_wall_ms']):.0f} ms")
+    print(f"AppTest: a new hump height (the speed sweep computed again), script time "
+          f"(median) {med(res['apptest_hump_change_script_ms']):.0f} ms")
     gated = res["apptest_gated_change_script_ms"]
     if gated:
         print(f"AppTest: widget change to a scenario the accuracy gate sends to the full "
