@@ -512,18 +512,33 @@ def speed_sweep(model, scenario: Scenario, speeds_kmh,
 def sweep_values(sweep: SpeedSweep, indicator: str, distance_m: float
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(value, band's lower edge, upper edge), each (n,) mm/s: the "max" component of
-    ``indicator`` at ``distance_m`` (log-log interpolated) at every speed; a full-solver
-    document has no band (its edges are its value). NaN where a result does not reach
-    ``distance_m``."""
+    ``indicator`` at ``distance_m`` (log-log interpolated, as :func:`value_at`) at every
+    speed; a full-solver document has no band (its edges are its value). NaN where a
+    result does not reach ``distance_m``. The results of one set of receivers (all the
+    surrogate's) are interpolated together."""
     key = INDICATORS[indicator][0]
     out = np.full((3, len(sweep.docs)), np.nan)
-    for k, (doc, band) in enumerate(zip(sweep.docs, sweep.bands, strict=True)):
-        v = value_at(doc["distances_m"], doc[key]["max"], distance_m)
-        if v is None:
+    groups: dict[tuple, list[int]] = {}
+    for k, doc in enumerate(sweep.docs):
+        groups.setdefault(tuple(doc["distances_m"]), []).append(k)
+    for dists, ks in groups.items():
+        d = np.asarray(dists, dtype=float)
+        if not d[0] - 1e-9 <= distance_m <= d[-1] + 1e-9:
             continue
-        h = 0.0 if sweep.full[k] else float(np.interp(
-            math.log(distance_m), np.log(doc["distances_m"]), band[f"{indicator}_rel"]))
-        out[:, k] = v, v * math.exp(-h), v * math.exp(h)
+        ld = np.log(d)
+        x = min(max(math.log(distance_m), ld[0]), ld[-1])
+        j = min(int(np.searchsorted(ld, x, side="right")) - 1, d.size - 2)
+        w = (x - ld[j]) / (ld[j + 1] - ld[j])
+        v = np.array([sweep.docs[k][key]["max"] for k in ks], dtype=float)[:, j:j + 2]
+        ok = np.all(v > 0, axis=1)
+        lv = np.log(np.where(v > 0, v, 1.0))
+        val = np.exp(lv[:, 0] + w * (lv[:, 1] - lv[:, 0]))
+        # the band's ln half-width, linear in ln r like the values (none for the solver's)
+        h = np.array([(0.0, 0.0) if sweep.full[k] else sweep.bands[k][f"{indicator}_rel"]
+                      [j:j + 2] for k in ks], dtype=float)
+        h = h[:, 0] + w * (h[:, 1] - h[:, 0])
+        ks = np.asarray(ks)[ok]
+        out[:, ks] = val[ok], (val * np.exp(-h))[ok], (val * np.exp(h))[ok]
     return out[0], out[1], out[2]
 
 

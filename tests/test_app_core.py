@@ -179,3 +179,37 @@ def test_sweep_values_interpolate_the_band_and_a_full_solver_answer_has_none():
     rows = core.speed_assessment(sweep, 4.0, "residential", 10.0, "residential", "night")
     a_u = next(r for r in rows if r["limit"] == "DIN 4150-2 A_u")   # 0.1 mm/s
     assert a_u["check"].status == "none" and a_u["check_band"].status == "none"
+
+
+def test_sweep_values_equal_value_at_for_each_result():
+    """The grouped, vectorised interpolation gives what value_at gives result by result:
+    two sets of receivers (the surrogate's and a full solver's), distances on a receiver,
+    between two and at the ends, and a result that does not reach the distance."""
+    rng = np.random.default_rng(3)
+    d1 = [2.0, 3.0, 5.0, 8.0, 13.0, 24.0]
+    d2 = [2.0, 4.0, 6.0]
+    docs, bands = [], []
+    for k in range(9):
+        d = d2 if k % 3 == 2 else d1
+        docs.append({"distances_m": d,
+                     "ppv_mm_s": {"max": list(np.exp(rng.normal(size=len(d))))},
+                     "kbf_max_mm_s": {"max": list(np.exp(rng.normal(size=len(d))))}})
+        bands.append({"ppv_rel": list(rng.uniform(0, 0.2, 6)),
+                      "kbf_max_rel": list(rng.uniform(0, 0.2, 6))})
+    full = np.array([k % 3 == 2 for k in range(9)])
+    sweep = core.SpeedSweep(np.arange(10.0, 19.0), docs, bands, np.ones(9, bool), full,
+                            np.ones(9, bool))
+    for x in (2.0, 3.0, 4.4, 6.0, 10.0, 24.0):
+        for ind in ("ppv", "kbf_max"):
+            v, lo, hi = core.sweep_values(sweep, ind, x)
+            key = core.INDICATORS[ind][0]
+            for k, doc in enumerate(docs):
+                want = core.value_at(doc["distances_m"], doc[key]["max"], x)
+                if want is None:
+                    assert np.isnan(v[k]) and np.isnan(hi[k])
+                    continue
+                assert v[k] == pytest.approx(want, rel=1e-12)
+                h = 0.0 if full[k] else float(np.interp(math.log(x), np.log(d1),
+                                                        bands[k][f"{ind}_rel"]))
+                assert (lo[k], hi[k]) == pytest.approx((want * math.exp(-h),
+                                                        want * math.exp(h)), rel=1e-12)
