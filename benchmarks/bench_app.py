@@ -145,8 +145,9 @@ def browser_bench(url: str, repeat: int, screenshot: Path | None) -> dict:
                 run = wait_run(page, run)[1]
             choose(page, "Hump shape", "flat-top")
             wait_run(page, run)
-            # streamlit scrolls inside its main block: a tall viewport shows the whole page
-            page.set_viewport_size({"width": 1500, "height": 2250})
+            # streamlit scrolls inside its main block: a viewport as tall as the page (its
+            # sections down to "Many scenarios") shows the whole of it
+            page.set_viewport_size({"width": 1500, "height": 2900})
             page.wait_for_timeout(2000)  # let vega draw every chart
             screenshot.parent.mkdir(parents=True, exist_ok=True)
             page.screenshot(path=str(screenshot), full_page=True)
