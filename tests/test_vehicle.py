@@ -1,6 +1,7 @@
 """Vehicle model against hand-built matrices, conservation laws and kinematics."""
 
 import math
+import os
 from dataclasses import replace
 
 import numpy as np
@@ -331,6 +332,7 @@ def test_unknown_integrator_is_refused():
         simulate(VOLVO_FL6, FLAT_TOP, 8.0, rtol=1e-8)
 
 
+@pytest.mark.skipif((os.cpu_count() or 1) < 2, reason="one core: no second BLAS thread")
 def test_the_crossing_does_not_depend_on_the_callers_blas_threads():
     """The vehicle stage runs on one BLAS thread (highfi.blas): the same loads, bit for bit,
     whether the caller allows one BLAS thread or two (scipy's matrix exponential rounds
