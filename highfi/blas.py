@@ -4,7 +4,7 @@ The vehicle stage does thousands of operations on 8 x 8 to 18 x 18 matrices and 
 8-column records (matrix exponentials, Schur forms, products). More than one BLAS thread
 makes them slower, not faster: the threads are woken for each small product, and spin on
 the cores the rest of the run needs. On this project's 2-core host the seed's crossing
-took 68-74 ms in the vehicle and 197-205 ms in all with the default two threads, and
+took 60-74 ms in the vehicle and 160-205 ms in all with the default two threads, and
 24-28 ms and 86-97 ms with one (``python benchmarks/bench_pipeline.py`` prints the
 figures). scipy's matrix exponential of an 18 x 18 matrix also rounds otherwise with two
 threads, so with one the result does not depend on the caller's thread setting.
