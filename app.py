@@ -79,16 +79,6 @@ def full_solver_result(key: str, stamp: tuple):
     return est
 
 
-@st.cache_data(show_spinner=False, max_entries=1024)
-def full_solver_doc(key: str, stamp: tuple) -> dict:
-    """The full solver's result document alone (no histories: the speed sweep keeps many)."""
-    scenario = core.Scenario.from_dict(json.loads(key))
-    load_green(scenario.soil, stamp)
-    from highfi.pipeline import run
-
-    return run(scenario).to_dict()
-
-
 @st.cache_data(show_spinner=False, max_entries=64)
 def sweep_result(key: str, model_dir: str, stamp: tuple, max_uncertainty: float,
                  accuracy_gate: bool) -> core.SpeedSweep:
@@ -489,22 +479,30 @@ def speed_section(info: core.SoilInfo, inp: dict, scenario: core.Scenario) -> No
         st.caption("The speed sweep needs a scenario inside the surrogate's domain (apart "
                    "from the speed): see the reasons above.")
         return
-    asked = [key, max_unc, gate]   # what the button was pressed for
-    if ss.get("sweep_full") == asked and info.has_green:
+    asked = [key, max_unc, gate, core.file_stamp(info.green_file) if info.has_green else None]
+    if ss.get("sweep_run") == asked:   # the button was pressed: its runs, once
+        from surrogate.serve import fill_from_full_solver
+
+        del ss["sweep_run"]
         todo = sweep.unsure
+        scenarios = [replace(scenario, speed_m_s=float(v) / 3.6) for v in sweep.speeds_kmh]
         bar = st.progress(0.0, text=f"full solver: 0 of {len(todo)} speeds")
-        gstamp = core.file_stamp(info.green_file)
-        docs = {}
+
+        def step(k: int, total: int) -> None:
+            bar.progress(k / total, text=f"full solver: {k} of {total} speeds")
+
         try:
-            for i, k in enumerate(todo, start=1):
-                s_k = replace(scenario, speed_m_s=float(sweep.speeds_kmh[k]) / 3.6)
-                docs[int(k)] = full_solver_doc(core.scenario_key(s_k), gstamp)
-                bar.progress(i / len(todo), text=f"full solver: {i} of {len(todo)} speeds")
-        except Exception as exc:  # noqa: BLE001 - keep what was computed, and the page
-            st.warning(f"The full solver stopped at {sweep.speeds_kmh[k]:g} km/h "
-                       f"({type(exc).__name__}: {exc}); the speeds before it are shown.")
+            results = fill_from_full_solver([None] * len(scenarios), scenarios, todo,
+                                            info.id, progress=step)
+            ss["sweep_full"] = {"asked": asked,
+                                "docs": {int(k): results[k].to_dict() for k in todo}}
+        except Exception as exc:  # noqa: BLE001 - keep the surrogate's sweep, and the page
+            st.warning(f"The full solver could not answer the sweep's speeds "
+                       f"({type(exc).__name__}: {exc}).")
         bar.empty()
-        sweep = sweep.with_full_solver(docs)
+    done = ss.get("sweep_full")
+    if done is not None and done["asked"] == asked:
+        sweep = sweep.with_full_solver(done["docs"])
     rows = core.speed_assessment(sweep, d, inp["building_type"], inp["frequency_hz"],
                                  inp["area"], inp["period"])
     cols = st.columns(3)
@@ -538,7 +536,7 @@ def speed_section(info: core.SoilInfo, inp: dict, scenario: core.Scenario) -> No
 
 
 def _sweep_full_clicked(asked: list) -> None:
-    st.session_state["sweep_full"] = asked
+    st.session_state["sweep_run"] = asked
 
 
 def _validate_clicked(key: str) -> None:

@@ -601,9 +601,9 @@ def speed_assessment(sweep: SpeedSweep, distance_m: float, building_type: str,
                      frequency_hz: float, area: str, period: str) -> list[dict]:
     """For each limit of :func:`assessment`: the highest speed at which it is met at
     ``distance_m``, for the sweep's values and for the upper edge of its band."""
-    rows = []
+    rows, values = [], {ind: sweep_values(sweep, ind, distance_m) for ind in INDICATORS}
     for name, _, ind, value, _ in _limits(building_type, frequency_hz, area, period):
-        v, _, hi = sweep_values(sweep, ind, distance_m)
+        v, _, hi = values[ind]
         rows.append({"limit": name, "indicator": INDICATORS[ind][1], "value_mm_s": value,
                      "check": speed_limit(sweep.speeds_kmh, v, value),
                      "check_band": speed_limit(sweep.speeds_kmh, hi, value)})

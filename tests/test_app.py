@@ -521,8 +521,9 @@ def test_speed_sweep_is_the_page_answer_at_every_speed(demo_dir):
                 for c in want[key]:
                     assert got[key][c] == pytest.approx(want[key][c], rel=1e-5)
             for key in est.band:
-                # (float32 members: the batch's spreads differ in the 5th digit)
-                assert sweep.bands[k][key] == pytest.approx(est.band[key], abs=1e-4)
+                # float32 members: the spread of a batch and of one scenario differ by up
+                # to 2e-5 (test_batched_equals_one_by_one), the interval a factor of it
+                assert sweep.bands[k][key] == pytest.approx(est.band[key], abs=5e-5)
             assert bool(sweep.answered[k]) == est.trusted
     assert not sweep.answered.any()   # the tiny threshold: the full solver for every speed
 
@@ -598,3 +599,8 @@ def test_speed_sweep_section_and_the_full_solver_for_its_unsure_speeds(demo_dir,
         assert p["source"] == "full solver" and p["value"] == pytest.approx(val, rel=1e-12)
     assert f"{unsure.size} speeds answered by the full solver" in texts(at.caption)
     assert not [b for b in at.button if b.key == "sweep_full_button"]
+    n_runs = len(calls)
+    at.number_input(key="speed_kmh").set_value(40.0).run()   # kept, not run again
+    k40 = int(np.flatnonzero(speeds == 40.0)[0])   # only the page's own answer there
+    assert len(calls) == n_runs + (0 if sweep.answered[k40] else 1)
+    assert f"{unsure.size} speeds answered by the full solver" in texts(at.caption)
