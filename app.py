@@ -17,7 +17,9 @@ against the limits. The logic lives in
 
 from __future__ import annotations
 
+import contextlib
 import json
+import threading
 import time
 
 import streamlit as st
@@ -33,62 +35,6 @@ FULL_SOLVER_S = 0.15  # a full-solver run here, median (benchmarks/surrogate_gat
 REPO_ROOT = __import__("pathlib").Path(__file__).resolve().parent
 
 
-# ---------------------------------------------------------------------------- caches
-
-@st.cache_resource(show_spinner=False, max_entries=8)
-def load_surrogate(model_dir: str, stamp: tuple):
-    """The surrogate checkpoint in ``model_dir`` (reloaded when its files change)."""
-    from pathlib import Path
-
-    import torch
-
-    from surrogate import load_model
-
-    # One thread: the ensemble's matrices are tiny, and on a shared 2-core machine torch's
-    # default thread pool makes a forward pass ~10 ms instead of ~0.3 ms.
-    torch.set_num_threads(1)
-    return load_model(Path(model_dir))
-
-
-@st.cache_resource(show_spinner=False, max_entries=4)
-def load_green(soil: str, stamp: tuple):
-    """The soil's Green's function (reloaded when the file changes)."""
-    from highfi.pipeline import get_green
-
-    return get_green(soil)
-
-
-@st.cache_data(show_spinner=False, max_entries=1024)
-def surrogate_result(key: str, model_dir: str, stamp: tuple, max_uncertainty: float,
-                     accuracy_gate: bool):
-    scenario = core.Scenario.from_dict(json.loads(key))
-    t0 = time.perf_counter()
-    est = core.surrogate_estimate(load_surrogate(model_dir, stamp), scenario, max_uncertainty,
-                                  accuracy_gate)
-    est.seconds = time.perf_counter() - t0
-    return est
-
-
-@st.cache_data(show_spinner=False, max_entries=64)
-def full_solver_result(key: str, stamp: tuple):
-    scenario = core.Scenario.from_dict(json.loads(key))
-    t0 = time.perf_counter()
-    gf = load_green(scenario.soil, stamp)
-    est = core.full_solver_estimate(scenario, gf.distances_m)
-    est.seconds = time.perf_counter() - t0
-    return est
-
-
-@st.cache_data(show_spinner=False, max_entries=64)
-def sweep_result(key: str, model_dir: str, stamp: tuple, max_uncertainty: float,
-                 accuracy_gate: bool) -> core.SpeedSweep:
-    """The scenario ``key`` (its speed aside) at every speed of the surrogate's domain."""
-    model = load_surrogate(model_dir, stamp)
-    return core.speed_sweep(model, core.Scenario.from_dict(json.loads(key)),
-                            core.sweep_speeds_kmh(model.bounds), max_uncertainty,
-                            accuracy_gate)
-
-
 # ---------------------------------------------------------------------------- inputs
 
 def _init_state(soil_ids: list[str]) -> None:
@@ -96,7 +42,7 @@ def _init_state(soil_ids: list[str]) -> None:
     for k, v in core.DEFAULT_INPUTS.items():
         ss.setdefault(k, v)
     if ss["soil"] not in soil_ids:
-        ss["soil"] = "ducarne2017" if "ducarne2017" in soil_ids else soil_ids[0]
+        ss["soil"] = core.default_soil(soil_ids)
     if ss["vehicle"] not in PRESETS:
         ss["vehicle"] = core.DEFAULT_INPUTS["vehicle"]
     ss.setdefault("building_type", "residential")
@@ -378,7 +324,7 @@ def batch_section(info: core.SoilInfo, inp: dict) -> None:
         st.error(f"**File not accepted.** {exc}")
         return
     max_unc, gate = inp["max_uncertainty_pct"] / 100, bool(inp["accuracy_gate"])
-    stamp = [core.file_stamp(*sorted(info.model_dir.glob("*"))) if info.has_model else None,
+    stamp = [model_stamp(info) if info.has_model else None,
              core.file_stamp(info.green_file) if info.has_green else None]
     key = hashlib.sha256(json.dumps([text, info.id, stamp, max_unc, gate],
                                     default=str).encode()).hexdigest()
@@ -466,7 +412,7 @@ def speed_section(info: core.SoilInfo, inp: dict, scenario: core.Scenario) -> No
     if not info.has_model:
         st.caption("The speed sweep needs the soil's surrogate.")
         return
-    stamp = core.file_stamp(*sorted(info.model_dir.glob("*")))
+    stamp = model_stamp(info)
     max_unc, gate = inp["max_uncertainty_pct"] / 100, bool(inp["accuracy_gate"])
     # the sweep sets every speed itself: one entry per hump, tyre and vehicle
     key = core.scenario_key(replace(scenario, speed_m_s=30 / 3.6))
@@ -571,7 +517,7 @@ def page(t_start: float) -> None:
 
     sur, sur_problem = None, None
     if info.has_model:
-        stamp = core.file_stamp(*sorted(info.model_dir.glob("*")))
+        stamp = model_stamp(info)
         try:
             sur = surrogate_result(key, str(info.model_dir), stamp, max_unc,
                                    bool(inp["accuracy_gate"]))
@@ -683,4 +629,27 @@ def main() -> None:
                  "change them or reload the page.")
 
 
-main()
+@contextlib.asynccontextmanager
+async def warm_up_lifespan(_app):
+    """Serve at once; compute the default page's estimate in the background meanwhile."""
+    def work() -> None:
+        from planner.cache import warm_up_logged  # its caches need the running server
+
+        warm_up_logged()
+
+    threading.Thread(target=work, name="humpvib-warm-up", daemon=True).start()
+    yield
+
+
+if __name__ == "__main__":  # a session's run of the page: streamlit runs it as __main__
+    from planner.cache import (
+        full_solver_result,
+        load_surrogate,
+        model_stamp,
+        surrogate_result,
+        sweep_result,
+    )
+
+    main()
+else:  # `streamlit run app.py` imports this file to serve it, with the warm-up
+    app = st.App(__file__, lifespan=warm_up_lifespan)

@@ -95,6 +95,29 @@ def choose(page, label: str, option: str) -> None:
     page.get_by_role("option", name=option, exact=True).click()
 
 
+def cold_starts(data: Path, starts: int) -> dict:
+    """Page load to first estimate in the first session of a fresh server: at once after
+    it answers, and after its warm-up of the default page (planner.cache.warm_up) has
+    finished; alternated, ``starts`` of each."""
+    from playwright.sync_api import sync_playwright
+
+    out: dict = {"at_once": [], "after_warm_up": [], "warm_up_s": []}
+    with sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=CHROMIUM, headless=True,
+                                     args=CHROMIUM_ARGS)
+        for _ in range(starts):
+            for warmed in (False, True):
+                t0 = time.perf_counter()
+                with running_app(data, warmed_up=warmed) as url:
+                    if warmed:
+                        out["warm_up_s"].append(time.perf_counter() - t0)
+                    ctx, _, t = load_page(browser, url)
+                    ctx.close()
+                out["after_warm_up" if warmed else "at_once"].append(t)
+        browser.close()
+    return out
+
+
 def browser_bench(url: str, repeat: int, screenshot: Path | None) -> dict:
     from playwright.sync_api import sync_playwright
 
@@ -204,6 +227,8 @@ def main(argv=None) -> None:
     p.add_argument("--demo", action="store_true", help="use planner.demo's toy data")
     p.add_argument("--repeat", type=int, default=7)
     p.add_argument("--screenshot", type=Path, help="save a full-page screenshot here")
+    p.add_argument("--starts", type=int, default=3,
+                   help="fresh server starts for the first-session figures (each twice)")
     p.add_argument("--no-browser", action="store_true", help="AppTest timings only")
     args = p.parse_args(argv)
     data, what = pick_data(args)
@@ -214,8 +239,18 @@ def main(argv=None) -> None:
             sys.exit(f"{CHROMIUM} is missing (apt-get install -y chromium); use --no-browser")
         with running_app(data) as url:
             res |= browser_bench(url, args.repeat, args.screenshot)
+        if args.starts > 0:
+            res["cold"] = cold_starts(data, args.starts)
     res |= apptest_bench(data, args.repeat)
     med = statistics.median
+    if "cold" in res:
+        c = res["cold"]
+        print(f"first session of a fresh server, page load -> first estimate (median of "
+              f"{args.starts} starts): at once after it answers {med(c['at_once']):.2f} s, "
+              f"after its warm-up {med(c['after_warm_up']):.2f} s   (target <= 5 s)")
+        print(f"  at once: {[round(x, 2) for x in c['at_once']]}; after the warm-up: "
+              f"{[round(x, 2) for x in c['after_warm_up']]}; server start to warmed up: "
+              f"{[round(x, 1) for x in c['warm_up_s']]} s")
     if "cold_first_estimate_s" in res:
         print(f"page load -> first estimate, first session after server start: "
               f"{res['cold_first_estimate_s']:.2f} s")

@@ -48,7 +48,7 @@ __all__ = [
     "AREA_CATEGORIES", "BUILDING_TYPES", "PERIODS", "SHAPES", "DEFAULT_INPUTS",
     "DEFAULT_MAX_UNCERTAINTY", "SoilInfo", "Estimate", "LimitCheck", "list_soils",
     "shape_defaults", "build_scenario", "scenario_key", "scenario_label", "short_labels",
-    "source_label",
+    "source_label", "default_soil",
     "surrogate_estimate", "app_answers", "batch_frame", "full_solver_estimate",
     "limit_distance", "band_limit_range",
     "where_short",
@@ -136,6 +136,13 @@ def list_soils(root: str | Path) -> list[SoilInfo]:
                             f[0] if f else None))
     order = {True: 0, False: 1}
     return sorted(out, key=lambda s: (order[s.has_model], order[s.has_green]))
+
+
+def default_soil(soil_ids: list[str]) -> str | None:
+    """The soil the page opens on: the seed paper's if it is there, else the first listed."""
+    if DEFAULT_INPUTS["soil"] in soil_ids:
+        return DEFAULT_INPUTS["soil"]
+    return soil_ids[0] if soil_ids else None
 
 
 def retrain_command(info: SoilInfo, repo_root: Path | None = None) -> str:

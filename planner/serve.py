@@ -79,13 +79,32 @@ def server_log(proc: subprocess.Popen) -> str:
     return log.read().decode(errors="replace")[-4000:]
 
 
+def wait_log(proc: subprocess.Popen, text: str, timeout_s: float = 120.0) -> float:
+    """Wait until the server has printed ``text``; return the seconds waited."""
+    t0 = time.monotonic()
+    while text not in server_log(proc):
+        if proc.poll() is not None:
+            raise RuntimeError(f"streamlit exited ({proc.returncode}): {server_log(proc)}")
+        if time.monotonic() - t0 > timeout_s:
+            raise TimeoutError(f"streamlit did not print {text!r} within {timeout_s} s: "
+                               f"{server_log(proc)}")
+        time.sleep(0.1)
+    return time.monotonic() - t0
+
+
+WARMED_UP = "ready in"  # what planner.cache.warm_up_logged prints when the default page is
+
+
 @contextlib.contextmanager
-def running_app(data_dir: str | Path | None = None):
-    """Yield the URL of a fresh app server; stop it afterwards."""
+def running_app(data_dir: str | Path | None = None, warmed_up: bool = False):
+    """Yield the URL of a fresh app server; stop it afterwards. With ``warmed_up``, wait
+    first until the server has computed its default page (``planner.cache.warm_up``)."""
     port = free_port()
     proc = start_server(data_dir, port)
     try:
         wait_healthy(proc, port)
+        if warmed_up:
+            wait_log(proc, WARMED_UP)
         yield f"http://127.0.0.1:{port}/"
     finally:
         stop_server(proc)

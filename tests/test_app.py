@@ -14,13 +14,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from streamlit.testing.v1 import AppTest
 
-pytest.importorskip("streamlit")
-from streamlit.testing.v1 import AppTest  # noqa: E402
-
-import highfi.pipeline  # noqa: E402
-from highfi.scenario import Scenario  # noqa: E402
-from planner.demo import ensure_demo_data  # noqa: E402
+import highfi.pipeline
+from highfi.scenario import Scenario
+from planner.demo import ensure_demo_data
 
 APP = str(Path(__file__).resolve().parents[1] / "app.py")
 REAL_RUN = highfi.pipeline.run   # before the ``calls`` fixture counts its calls
@@ -242,14 +240,23 @@ def test_out_of_domain_falls_back_to_full_solver_equal_to_highfi_run(data, calls
 
 def test_validate_with_full_solver(data):
     at = run_app()
-    assert doc(at)["source"] == "surrogate"
+    sur = doc(at)
+    assert sur["source"] == "surrogate"
     at.button(key="validate").click().run()
     d = doc(at)
     assert d["source"] == "highfi-green"
     assert d == highfi.pipeline.run(Scenario.from_dict(d["scenario"])).to_dict()
     assert "full solver" in texts(at.info).lower()
     table = at.table[-1].value
-    assert "PPV difference (%)" in table.columns and list(table.index) == [2, 3, 4]
+    assert list(table.index) == [2, 3, 4]
+    # each row: the two documents' "max" values at that distance and their difference
+    for name, key in (("PPV", "ppv_mm_s"), ("KB_F,max", "kbf_max_mm_s")):
+        for dist, row in table.iterrows():
+            a = sur[key]["max"][sur["distances_m"].index(dist)]
+            b = d[key]["max"][d["distances_m"].index(dist)]
+            assert row[f"{name} surrogate (mm/s)"] == pytest.approx(a, rel=1e-12)
+            assert row[f"{name} full solver (mm/s)"] == pytest.approx(b, rel=1e-12)
+            assert row[f"{name} difference (%)"] == pytest.approx(100 * (a - b) / b, abs=0.005)
     at.number_input(key="speed_kmh").set_value(40.0).run()  # a new scenario: surrogate again
     assert doc(at)["source"] == "surrogate"
 
@@ -401,6 +408,62 @@ def test_models_green_functions_and_results_are_cached(demo_dir, tmp_path, monke
     assert not at.exception
     # the page: 30, 40 km/h and 250 mm; the speed sweep: once per hump (54 and 250 mm)
     assert counts == {"load_model": 1, "load_green": 1, "predict": 5}
+
+
+def test_the_warm_up_computes_what_the_first_session_asks_for(demo_dir, tmp_path,
+                                                               monkeypatch):
+    """planner.cache.warm_up (what `streamlit run app.py` starts with the server) fills the
+    caches with the default page's model, estimate and speed sweep: the first session
+    after it loads and predicts nothing, and shows what a session without it shows."""
+    import surrogate
+    from planner import cache
+    from surrogate.predict import SurrogateModel
+
+    root = _copy_data(demo_dir, tmp_path, model=True)  # new files: new cache keys
+    monkeypatch.setenv("HUMPVIB_DATA_DIR", str(root))
+    counts = {"load_model": 0, "predict": 0}
+
+    def counted(name, fn):
+        def wrapper(*a, **k):
+            counts[name] += 1
+            return fn(*a, **k)
+        return wrapper
+
+    monkeypatch.setattr(surrogate, "load_model", counted("load_model", surrogate.load_model))
+    monkeypatch.setattr(SurrogateModel, "predict_with_arrays",
+                        counted("predict", SurrogateModel.predict_with_arrays))
+    res = cache.warm_up()
+    assert res["error"] is None
+    assert counts == {"load_model": 1, "predict": 2}  # the page's scenario and its sweep
+    at = run_app()
+    assert counts == {"load_model": 1, "predict": 2}, "the first session computed again"
+    assert doc(at)["source"] == "surrogate" and at.get("vega_lite_chart")
+    assert doc(at)["scenario"]["soil"] == res["soil"]
+    # what it shows is the page's own answer: the same scenario, computed afresh
+    st_cache_clear()
+    fresh = run_app()
+    assert counts["predict"] == 4
+    assert doc(fresh) == doc(at)
+
+
+def st_cache_clear() -> None:
+    import streamlit as st
+
+    st.cache_data.clear()
+    st.cache_resource.clear()
+
+
+def test_the_warm_up_never_raises(demo_dir, tmp_path, monkeypatch):
+    from planner import cache
+
+    monkeypatch.setenv("HUMPVIB_DATA_DIR", str(_copy_data(demo_dir, tmp_path, model=False)))
+    assert cache.warm_up() | {"seconds": None} == {"soil": None, "seconds": None,
+                                                 "error": None}  # no model: nothing to do
+    root = _copy_data(demo_dir, tmp_path / "corrupt", model=True)
+    for f in (root / "models").rglob("*.safetensors"):
+        f.write_bytes(b"not a checkpoint")
+    res = cache.warm_up(root)
+    assert res["soil"] is not None and "Error" in res["error"], res
 
 
 def test_model_without_green_functions_out_of_domain_is_flagged(demo_dir, tmp_path,

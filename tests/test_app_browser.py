@@ -19,15 +19,14 @@ from planner.serve import CHROMIUM, CHROMIUM_ARGS, running_app
 if not Path(CHROMIUM).is_file():
     pytest.skip(f"{CHROMIUM} is missing (install the Debian package: apt-get install -y "
                 "chromium)", allow_module_level=True)
-sync_api = pytest.importorskip("playwright.sync_api",
-                               reason="the playwright package is not installed "
-                                      "(pip install -e '.[test]')")
+import playwright.sync_api as sync_api  # noqa: E402 - in the test extras: missing, it fails
 
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
     data = ensure_demo_data(tmp_path_factory.getbasetemp() / "planner-demo")
-    with running_app(data) as url:
+    # st.App's warm-up (planner.cache.warm_up) must have computed the default page
+    with running_app(data, warmed_up=True) as url:
         yield url
 
 
@@ -77,6 +76,10 @@ def test_the_speed_sweep_is_drawn(server, browser, tmp_path):
     page = browser.new_page(viewport={"width": 1500, "height": 2400})
     page.goto(server)
     page.get_by_text("How fast? The limits at 8 m versus speed").wait_for(timeout=90_000)
+    # the section's figures follow its heading (streamlit sends the page as it is made)
+    page.wait_for_function("() => [...document.querySelectorAll('[data-testid=stMetricLabel]')]"
+                           ".filter(e => e.innerText.includes('met up to')).length >= 3",
+                           timeout=90_000)
     labels = page.locator('[data-testid="stMetricLabel"]').all_inner_texts()
     assert sum("met up to" in t for t in labels) == 3, labels
     values = metric_values(page)
