@@ -111,7 +111,12 @@ def test_result_frame_and_charts_are_plain_data():
     t = np.arange(200) * 0.005
     v = np.stack([np.sin(2 * np.pi * 12 * t)] * 3)
     f, a = core.spectrum(t, v, 60.0)
-    assert f[np.argmax(a[0])] == pytest.approx(12.0, abs=5.0)
+    # 12 whole periods in T = 1 s, 1 Hz bins: |V(12 Hz)| = A T / 2 = 0.5 m/s * s exactly,
+    # every other bin 0 (the continuous Fourier transform's value at the sine's frequency)
+    assert f[np.argmax(a[0])] == pytest.approx(12.0, abs=1e-9)
+    assert a[:, 12] == pytest.approx([0.5] * 3, rel=1e-9)
+    assert np.delete(a, 12, axis=1).max() < 1e-12
+    assert f.max() <= 60.0 and f[1] - f[0] == pytest.approx(1.0)
     assert core.history_frequency_hz(t, v) == pytest.approx(12.0, rel=0.05)
     json.dumps(charts.history_chart(t, v, 8.0))
     json.dumps(charts.spectrum_chart(t, v, 8.0))

@@ -293,8 +293,8 @@ def test_default_runner_needs_the_soils_green_function(tmp_path, monkeypatch):
 def test_default_runner_is_the_full_solver(tmp_path):
     from surrogate.paths import green_dir
 
-    if not (green_dir("ducarne2017") / "green.npz").is_file():
-        pytest.skip("no stored Green's function of ducarne2017 (highfi green --soil ...)")
+    assert (green_dir("ducarne2017") / "green.npz").is_file(), \
+        "the shipped Green's function of ducarne2017 is missing (data/green/ducarne2017)"
     from highfi.pipeline import run
 
     out = generate(tmp_path, n=2, seed=9, progress=False, shard_size=1)
@@ -313,8 +313,8 @@ def test_the_dop853_runner_makes_a_set_of_its_own(tmp_path):
     resumed or grown with it; ``--runner highfi-foh`` is the default, named."""
     from surrogate.paths import green_dir
 
-    if not (green_dir("ducarne2017") / "green.npz").is_file():
-        pytest.skip("no stored Green's function of ducarne2017 (highfi green --soil ...)")
+    assert (green_dir("ducarne2017") / "green.npz").is_file(), \
+        "the shipped Green's function of ducarne2017 is missing (data/green/ducarne2017)"
     from highfi.pipeline import run
     from surrogate.cli import main
 
@@ -731,7 +731,7 @@ def test_loky_equals_local(tmp_path):
 
 
 def test_dask_cluster_equals_local(tmp_path):
-    distributed = pytest.importorskip("distributed")
+    import distributed  # a dependency (dask[distributed]): missing, the test fails
     _, ref_df = _reference(tmp_path, 12, 3)
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                                   host="127.0.0.1", dashboard_address=None) as cluster:

@@ -320,11 +320,13 @@ def test_trained_ensemble_accuracy_and_beats_knn(trained):
     worst_mlp = np.median(err_mlp, axis=0).max()
     worst_knn = np.median(err_knn, axis=0).max()
     # Stated accuracy on the smooth toy runner's test split (about 700 training scenarios,
-    # a small 64x64 ensemble of 3 trained for <= 250 epochs; measured: median 4.3 %, p95
-    # 20 % (6.6 / 27 % with loss="mse"), kNN median 25 %, p95 130 %):
-    assert med_mlp < 0.09, med_mlp
-    assert worst_mlp < 0.10, worst_mlp
-    assert np.quantile(err_mlp, 0.95) < 0.30
+    # a small 64x64 ensemble of 3 trained for <= 250 epochs, seeded; measured: median
+    # 4.26 %, worst median 4.6 %, p95 20.0 % (6.6 / 27 % with loss="mse"), kNN median 25 %,
+    # p95 130 %). The bounds are 1.25 times those: a change that made the fit a quarter
+    # worse (or the loss back to mse) fails.
+    assert med_mlp < 0.055, med_mlp
+    assert worst_mlp < 0.06, worst_mlp
+    assert np.quantile(err_mlp, 0.95) < 0.25
     assert med_mlp < 0.5 * med_knn and worst_mlp < 0.5 * worst_knn, (med_mlp, med_knn)
     assert np.quantile(err_mlp, 0.95) < 0.5 * np.quantile(err_knn, 0.95)
     # the metrics stored at training time are these numbers
@@ -675,8 +677,6 @@ def test_validation_column_weights_come_from_the_validation_rows_only(toy_set, t
 
 @pytest.mark.parametrize("fmt", ["torch", "safetensors"])
 def test_checkpoint_round_trip_identical_predictions(trained, tmp_path, fmt):
-    if fmt == "safetensors":
-        pytest.importorskip("safetensors")
     df, model, meta = trained
     out = save_checkpoint(model.ensemble, tmp_path / "m", meta, weights_format=fmt)
     names = sorted(p.name for p in out.iterdir())
@@ -850,7 +850,6 @@ def test_the_same_weights_are_the_same_safetensors_file(trained, tmp_path):
     (and a fine-tuning's ``init_from``) records names the weights. safetensors writes
     its metadata in a random order (safetensors/safetensors#584): with the two entries
     written before, about half of the saves differed."""
-    pytest.importorskip("safetensors")
     df, model, meta = trained
     digests = {json.loads((save_checkpoint(model.ensemble, tmp_path / f"m{i}", meta,
                                            weights_format="safetensors") / META_FILE
@@ -859,7 +858,6 @@ def test_the_same_weights_are_the_same_safetensors_file(trained, tmp_path):
 
 
 def test_refuses_bad_safetensors(trained, tmp_path):
-    pytest.importorskip("safetensors")
     _, model, meta = trained
     ckpt = save_checkpoint(model.ensemble, tmp_path / "st", meta, weights_format="safetensors")
     (ckpt / SAFETENSORS_FILE).write_bytes(b"\xff" * 64)
