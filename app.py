@@ -330,7 +330,9 @@ def batch_section(info: core.SoilInfo, inp: dict) -> None:
                                     default=str).encode()).hexdigest()
     done = ss.get("batch")
     if done is None or done["key"] != key:
-        if not st.button(f"Estimate all {len(scenarios)} scenarios", key="batch_run"):
+        label = (f"Estimate all {len(scenarios)} scenarios" if len(scenarios) != 1
+                 else "Estimate the scenario")
+        if not st.button(label, key="batch_run"):
             return
         t0 = time.perf_counter()
         # without a usable surrogate: nothing answered, the full solver runs every row
@@ -418,6 +420,9 @@ def speed_section(info: core.SoilInfo, inp: dict, scenario: core.Scenario) -> No
     key = core.scenario_key(replace(scenario, speed_m_s=30 / 3.6))
     try:
         sweep = sweep_result(key, str(info.model_dir), stamp, max_unc, gate)
+    except InputError as exc:
+        st.warning(f"The speed sweep is not available: {exc}.")
+        return
     except Exception as exc:  # noqa: BLE001 - the rest of the page stays usable
         st.warning(f"The speed sweep is not available ({type(exc).__name__}: {exc}).")
         return

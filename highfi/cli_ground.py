@@ -90,10 +90,17 @@ def run_verify_lamb(args: argparse.Namespace) -> int:
     for r in res["distances"]:
         print(f"{r['distance_m']:6.0f} {r['peak_fe_m_s']:10.3e} {r['peak_exact_m_s']:11.3e}"
               f" {100 * r['peak_error']:+6.1f}% {r['t_peak_fe_s']:8.3f} {r['t_peak_exact_s']:8.3f}"
-              f" {r['correlation']:6.3f} {100 * r['boundary_reflection']:7.1f}%")
+              f" {r['correlation']:6.3f} " + _reflection(r['boundary_reflection']))
     if args.out:
         print(f"wrote {Path(args.out) / 'lamb.npz'}, lamb.json, lamb.png")
     return 0
+
+
+def _reflection(value: float | None) -> str:
+    """The boundary reflection column: a percentage, or why there is none."""
+    if value is None:
+        return "not measured (record too short)"
+    return f"{100 * value:7.1f}%"
 
 
 def run_verify_superposition(args: argparse.Namespace) -> int:

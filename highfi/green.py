@@ -11,8 +11,10 @@ at x_j is that of the node at x = 0 shifted by x_j, so one FE run gives them all
    sample) at the wheel-track node (0, y_w, 0), on the quarter model (symmetry planes y = 0
    and x = 0), recording the surface velocity on the grid (xi, d) for xi = 0, h, ..., P and
    the receiver distances d = 2..24 m;
-2. per scenario: the axle loads are spread on the path nodes x_j in [-P, P] with the linear
-   shape functions of the wheel-track line (as the direct FE run does), and each node's
+2. per scenario: the axle loads are spread on the path nodes x_j in [-P, P] with the
+   weights of :func:`highfi.ground.spreading_weights` (Keys' cubic kernel by default, the
+   linear shape functions of the wheel-track line with ``spreading="linear"``, as the
+   direct FE run does with the same setting), and each node's
    force history is convolved (FFT) with G(-x_j), using the mirror symmetry
    G_x(-xi) = -G_x(xi), G_y(-xi) = G_y(xi), G_z(-xi) = G_z(xi).
 

@@ -16,6 +16,7 @@ All lengths in metres. ``Hump.z(x)`` and ``Hump.slope(x)`` are vectorised.
 from __future__ import annotations
 
 import csv
+import io
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -192,31 +193,38 @@ def _check_table(x: np.ndarray, z: np.ndarray) -> None:
 def load_profile(path: str | Path) -> Hump:
     """Read a tabulated profile from a CSV file with columns ``x_m, z_m`` (header optional)."""
     path = Path(path)
+    if path.is_dir():
+        raise InputError(f"profile file {str(path)!r} is a directory; give a CSV file")
     if not path.is_file():
         raise InputError(f"profile file {str(path)!r} does not exist")
+    try:
+        text = path.read_text(encoding="utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise InputError(f"profile file {str(path)!r} is not UTF-8 text (byte "
+                         f"0x{exc.object[exc.start]:02x} at position {exc.start}); save it as "
+                         "UTF-8 CSV") from None
     xs: list[float] = []
     zs: list[float] = []
-    with path.open(newline="") as fh:
-        for lineno, row in enumerate(csv.reader(fh), start=1):
-            cells = [c.strip() for c in row if c.strip()]
-            if not cells or cells[0].startswith("#"):
+    for lineno, row in enumerate(csv.reader(io.StringIO(text, newline="")), start=1):
+        cells = [c.strip() for c in row if c.strip()]
+        if not cells or cells[0].startswith("#"):
+            continue
+        if len(cells) != 2:
+            raise InputError(
+                f"profile file {path.name}, line {lineno}: expected 2 columns (x_m, z_m),"
+                f" found {len(cells)}"
+            )
+        try:
+            x, z = float(cells[0]), float(cells[1])
+        except ValueError:
+            if not xs and lineno == 1:  # header line
                 continue
-            if len(cells) != 2:
-                raise InputError(
-                    f"profile file {path.name}, line {lineno}: expected 2 columns (x_m, z_m),"
-                    f" found {len(cells)}"
-                )
-            try:
-                x, z = float(cells[0]), float(cells[1])
-            except ValueError:
-                if not xs and lineno == 1:  # header line
-                    continue
-                raise InputError(
-                    f"profile file {path.name}, line {lineno}: {row!r} is not two numbers"
-                    " (x_m, z_m in metres)"
-                ) from None
-            xs.append(x)
-            zs.append(z)
+            raise InputError(
+                f"profile file {path.name}, line {lineno}: {row!r} is not two numbers"
+                " (x_m, z_m in metres)"
+            ) from None
+        xs.append(x)
+        zs.append(z)
     try:
         return Hump.from_table(xs, zs)
     except InputError as exc:

@@ -362,6 +362,9 @@ def load_soil(path: str | Path) -> Soil:
         text = p.read_text(encoding="utf-8")
     except OSError as exc:
         raise InputError(f"{where}: cannot be read ({exc.strerror})") from None
+    except UnicodeDecodeError as exc:
+        raise InputError(f"{where}: not UTF-8 text (byte 0x{exc.object[exc.start]:02x} at "
+                         f"position {exc.start}); a soil file is TOML text in UTF-8") from None
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

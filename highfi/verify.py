@@ -72,7 +72,12 @@ def lamb_h_m() -> float:
 
 def lamb_check(config: LambConfig = LAMB_FULL, out_dir: str | Path | None = None,
                progress=None) -> dict:
-    """Run Lamb's problem; return per-distance errors and write ``DIR/lamb.npz``."""
+    """Run Lamb's problem; return per-distance errors and write ``DIR/lamb.npz``.
+
+    ``boundary_reflection`` (largest |FE - exact| after the Rayleigh pulse, of the exact
+    peak) is measured on ``t > t_r + 1.5 / f_p``; a record that ends before that (the
+    ``--quick`` one) has no such window and the value is None (JSON null), not 0.
+    ``max_boundary_reflection`` is the largest measured value, None if none was."""
     from highfi.ground import lamb_fe_run
 
     h = lamb_h_m() if config.h_m is None else float(config.h_m)
@@ -95,7 +100,8 @@ def lamb_check(config: LambConfig = LAMB_FULL, out_dir: str | Path | None = None
         main = t < t_r + width  # P, S and Rayleigh pulses, before any echo can follow
         pk_fe, pk_rf = np.max(np.abs(fe[main])), np.max(np.abs(rf[main]))
         tail = t > t_r + width
-        reflection = (np.max(np.abs(fe[tail] - rf[tail])) / pk_rf) if tail.any() else 0.0
+        # None: the record ends before the window opens, no reflection was measured
+        reflection = float(np.max(np.abs(fe[tail] - rf[tail])) / pk_rf) if tail.any() else None
         rows.append({
             "distance_m": float(r),
             "peak_fe_m_s": float(pk_fe), "peak_exact_m_s": float(pk_rf),
@@ -103,16 +109,17 @@ def lamb_check(config: LambConfig = LAMB_FULL, out_dir: str | Path | None = None
             "t_peak_fe_s": float(t[main][np.argmax(np.abs(fe[main]))]),
             "t_peak_exact_s": float(t[main][np.argmax(np.abs(rf[main]))]),
             "correlation": float(np.corrcoef(fe[main], rf[main])[0, 1]),
-            "boundary_reflection": float(reflection),
+            "boundary_reflection": reflection,
             "t_p_s": float(t0 + r / C_P), "t_s_s": float(t0 + r / C_S), "t_r_s": float(t_r),
         })
     f_max = 2.5 * config.peak_frequency_hz
+    measured = [r["boundary_reflection"] for r in rows if r["boundary_reflection"] is not None]
     summary = {"n_dofs": run.n_dofs, "h_m": run.h_m, "dt_s": float(dt), "f_max_hz": f_max,
                "elements_per_shear_wavelength_at_f_max": float(C_S / (f_max * run.h_m)),
                "timings_s": run.timings_s, "config": config.__dict__, "distances": rows,
                "max_abs_peak_error": max(abs(r["peak_error"]) for r in rows),
                "min_correlation": min(r["correlation"] for r in rows),
-               "max_boundary_reflection": max(r["boundary_reflection"] for r in rows)}
+               "max_boundary_reflection": max(measured) if measured else None}
     if out_dir is not None:
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)

@@ -243,7 +243,7 @@ SCENARIO_FLAGS = ("shape", "height_mm", "length_m", "profile_csv", "speed_kmh", 
 def cmd_predict(args) -> int:
     from highfi.cli_loads import hump_from_args
     from highfi.scenario import Scenario
-    from surrogate.predict import interval_suffix, load_model
+    from surrogate.predict import interval_suffix
 
     if args.scenarios_csv is not None:
         return _predict_many(args)
@@ -257,9 +257,9 @@ def cmd_predict(args) -> int:
 
     speed_kmh = check_range("--speed-kmh", args.speed_kmh, 1.8, 144.0, "km/h")
     tyre = check_range("--tyre-factor", args.tyre_factor, 0.1, 20.0, "(-)")
+    model = _model(args, _soil_id(args.soil or DEFAULT_SOIL))
     scenario = Scenario(hump_from_args(args), speed_kmh / 3.6, tyre, vehicle=args.vehicle,
-                        soil=args.soil, contact=args.contact)
-    model = load_model(args.model if args.model is not None else args.soil)
+                        soil=model.soil, contact=args.contact)
     results, pred = model.predict_with_arrays([scenario])
     result = results[0]
     if not result.in_domain:
@@ -297,6 +297,67 @@ def cmd_predict(args) -> int:
     return 0
 
 
+DEFAULT_SOIL = "ducarne2017"
+
+
+def _soil_id(value: str) -> str:
+    """A ``--soil`` value: a soil id, or a soil TOML file (its id)."""
+    if str(value).endswith(".toml"):
+        from highfi.soil import load_soil
+
+        return load_soil(Path(value)).id
+    return value
+
+
+def _model(args, soil: str, how: str = "--soil"):
+    """``--model``, or the registered surrogate of ``soil`` (named by ``how``);
+    :class:`InputError` naming it and the registered soils if there is none."""
+    from surrogate.paths import models_dir
+    from surrogate.predict import load_model
+
+    if args.model is not None:
+        model = load_model(args.model)
+        if args.soil is not None and _soil_id(args.soil) != model.soil:
+            raise InputError(f"--soil = {args.soil!r}, but --model {str(args.model)!r} is the "
+                             f"surrogate of soil {model.soil!r}; give one of them")
+        return model
+    if not (models_dir() / soil).is_dir():
+        have = sorted(p.name for p in models_dir().glob("*") if p.is_dir()) \
+            if models_dir().is_dir() else []
+        raise InputError(f"{how}: soil {soil!r} has no registered surrogate (expected "
+                         f"{models_dir() / soil}); registered: {', '.join(have) or 'none'}. "
+                         "Make one with `surrogate retrain --soil site.toml`, or run the full "
+                         "solver (`highfi run --soil ...`)")
+    return load_model(soil)
+
+
+def _list_soil(args, text: str, path) -> tuple[str, str]:
+    """The one soil a list of scenarios is answered for: ``--model``'s, ``--soil``, or the
+    one its soil column names (default ducarne2017), and where it comes from.
+    :class:`InputError` for a list whose soil column names another soil (the first such
+    line) or several."""
+    from surrogate.serve import csv_soils
+
+    column = csv_soils(text) or []
+    if args.model is not None and not args.full_solver_only:
+        soil, how = _model(args, "").soil, "--model's soil"
+    elif args.soil is not None:
+        soil, how = _soil_id(args.soil), "--soil"
+    else:
+        named = sorted({v for v in column if v})
+        if len(named) > 1:
+            raise InputError(f"{path}: its soil column names {', '.join(named)}; one soil "
+                             "per list (split the file)")
+        soil, how = ((named[0], f"{path}: its soil column") if named
+                     else (DEFAULT_SOIL, "the default soil"))
+    for line, v in enumerate(column, start=2):
+        if v and v != soil:
+            raise InputError(f"{path}, line {line}: soil = {v!r} in its soil column, but "
+                             f"the list is answered for soil {soil!r} ({how}); one soil per "
+                             f"list (give --soil {v} for a list of that soil)")
+    return soil, how
+
+
 def _predict_many(args) -> int:
     """``surrogate predict --scenarios-csv FILE``: every row, answered as the app answers
     (surrogate.serve), written to --out (.csv: one row per scenario and distance; .json: a
@@ -305,8 +366,13 @@ def _predict_many(args) -> int:
 
     import numpy as np
 
-    from surrogate.predict import load_model
-    from surrogate.serve import fill_from_full_solver, read_scenarios_csv, results_table, serve
+    from surrogate.serve import (
+        fill_from_full_solver,
+        read_text_file,
+        results_table,
+        scenarios_from_csv_text,
+        serve,
+    )
 
     given = [f"--{k.replace('_', '-')}" for k in SCENARIO_FLAGS
              if getattr(args, k) != args.scenario_defaults[k]]
@@ -325,10 +391,10 @@ def _predict_many(args) -> int:
     if args.full_solver_only and args.model is not None:
         raise InputError("--full-solver-only uses no surrogate: leave out --model (the soil "
                          "is --soil)")
-    model = None if args.full_solver_only else load_model(
-        args.model if args.model is not None else args.soil)
-    soil = args.soil if model is None else model.soil
-    scenarios = read_scenarios_csv(args.scenarios_csv, soil=soil)
+    text = read_text_file(args.scenarios_csv, "--scenarios-csv")
+    soil, how = _list_soil(args, text, args.scenarios_csv)
+    model = None if args.full_solver_only else _model(args, soil, how)
+    scenarios = scenarios_from_csv_text(text, soil, name=str(args.scenarios_csv))
     checkpoint = None if out is None else out.with_name(out.name + ".partial.jsonl")
     t0 = time.perf_counter()
     if model is None:
@@ -357,8 +423,8 @@ def _predict_many(args) -> int:
     n = len(scenarios)
     what = ("" if args.surrogate_only else f", {n_full} by the full solver" + (
         "" if model is None else " (outside the surrogate's domain or accuracy gate)"))
-    print(f"surrogate predict: {n} scenarios of soil {soil}: {n - n_full} answered by "
-          f"the surrogate{what}, in {time.perf_counter() - t0:.1f} s"
+    print(f"surrogate predict: {n} scenario{'s' * (n != 1)} of soil {soil}: {n - n_full} "
+          f"answered by the surrogate{what}, in {time.perf_counter() - t0:.1f} s"
           + ("" if out is None else f"; written to {out}"), file=sys.stderr)
     if args.surrogate_only and not answered.all():
         print(f"surrogate predict: note: for {int((~answered).sum())} of them the surrogate "
@@ -542,7 +608,10 @@ def build_parser() -> argparse.ArgumentParser:
                        "them) from the surrogate")
     add_scenario_arguments(p)
     scenario_defaults = {k: p.get_default(k) for k in SCENARIO_FLAGS}
-    p.add_argument("--soil", default="ducarne2017", help="soil id (ducarne2017)")
+    p.add_argument("--soil", default=None,
+                   help="soil id or soil TOML file whose registered surrogate answers "
+                   f"(default: {DEFAULT_SOIL}; with --scenarios-csv, the one soil its soil "
+                   "column names, if it has one)")
     p.add_argument("--model", type=Path, default=None,
                    help="checkpoint directory (default: data/models/<soil>/)")
     p.add_argument("--json", action="store_true", help="print the result document (JSON)")

@@ -553,6 +553,17 @@ def _is_same_design_elsewhere(old: dict, new: dict, shape_idx: np.ndarray,
 
 # ------------------------------------------------------------------------ generate
 
+def _check_out_dir(out: Path) -> None:
+    """:class:`InputError` if ``out`` (a directory to create or resume) or one of its
+    existing ancestors is a file."""
+    for p in (out, *out.parents):
+        if p.exists():
+            if not p.is_dir():
+                raise InputError(f"--out = {str(out)!r}: {str(p)!r} is a file, not a "
+                                 "directory; give a directory for the training set")
+            return
+
+
 def generate(
     out_dir: str | Path,
     soil="ducarne2017",
@@ -602,6 +613,7 @@ def generate(
     shard_size = int(check_range("shard_size", shard_size, 1, 100_000, "scenarios"))
     pack_shards = int(check_range("pack_shards", pack_shards, 0, 1_000_000, "shards"))
     check_choice("backend", backend, BACKENDS)
+    _check_out_dir(out)
     soil_id, _ = _resolve_soil(soil)
     if runner is None:
         runner = HighfiRunner()

@@ -43,25 +43,54 @@ _OUT_COMPONENTS = (*COMPONENTS, "max")
 
 
 # ---------------------------------------------------------------------------- CSV in
+_SHORT = object()  # a row's value for a header column it has no cell for
+
+
 def read_scenarios_csv(path: str | Path, soil: str | None = None) -> list[Scenario]:
     """The scenarios of a CSV file (:func:`scenarios_from_csv_text`); :class:`InputError`
     for a file that does not exist."""
+    return scenarios_from_csv_text(read_text_file(path, "--scenarios-csv"), soil,
+                                   name=str(path))
+
+
+def read_text_file(path: str | Path, what: str) -> str:
+    """The text of a UTF-8 file (a byte-order mark is dropped); :class:`InputError`, naming
+    ``what`` (the flag), for a path that does not exist, is a directory or is not UTF-8."""
     p = Path(path)
+    if p.is_dir():
+        raise InputError(f"{what}: {str(p)!r} is a directory; give a file")
     if not p.is_file():
-        raise InputError(f"--scenarios-csv: {str(p)!r} does not exist")
-    return scenarios_from_csv_text(p.read_text(encoding="utf-8-sig"), soil, name=str(p))
+        raise InputError(f"{what}: {str(p)!r} does not exist")
+    try:
+        return p.read_text(encoding="utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise InputError(f"{what}: {str(p)!r} is not UTF-8 text (byte 0x{exc.object[exc.start]:02x}"
+                         f" at position {exc.start}); save it as UTF-8 (in a spreadsheet: "
+                         "CSV UTF-8)") from None
+
+
+def csv_soils(text: str) -> list[str] | None:
+    """The values of the ``soil`` column of scenarios CSV text (stripped, row by row), or
+    None if it has no such column."""
+    reader = csv.DictReader(io.StringIO(text.removeprefix("\ufeff")))
+    header = [h.strip() for h in (reader.fieldnames or [])]
+    if "soil" not in header:
+        return None
+    key = (reader.fieldnames or [])[header.index("soil")]
+    return [(row.get(key) or "").strip() for row in reader]
 
 
 def scenarios_from_csv_text(text: str, soil: str | None = None, *, name: str = "CSV"
                             ) -> list[Scenario]:
     """The scenarios of CSV text: a header row with ``shape, height_mm, length_m,
     speed_kmh, tyre_factor`` (and optionally ``vehicle``, ``soil``, ``contact``; other
-    columns are refused; a missing column takes the seed's default, as in the result
-    document), one scenario per row, in the units of the result document. ``soil`` fills a
-    missing soil column. Every bad value is an :class:`InputError` that names the file
-    (``name``), the line and the column."""
+    columns are refused; a missing column, or an empty cell, takes the seed's default, as in
+    the result document; a row with fewer cells than the header is refused), one scenario
+    per row, in the units of the result document. ``soil`` fills a missing soil column.
+    Every bad value is an :class:`InputError` that names the file (``name``), the line and
+    the column."""
     allowed = SCENARIO_KEYS + OPTIONAL_KEYS
-    reader = csv.DictReader(io.StringIO(text.removeprefix("\ufeff")))
+    reader = csv.DictReader(io.StringIO(text.removeprefix("\ufeff")), restval=_SHORT)
     header = [h.strip() for h in (reader.fieldnames or [])]
     if not header:
         raise InputError(f"{name}: empty file; expected a header row with columns "
@@ -75,6 +104,11 @@ def scenarios_from_csv_text(text: str, soil: str | None = None, *, name: str = "
         if None in row:
             raise InputError(f"{name}, line {line}: more values than the header's "
                              f"{len(header)} columns")
+        if _SHORT in row.values():
+            n = sum(v is not _SHORT for v in row.values())
+            raise InputError(f"{name}, line {line}: {n} values for the header's "
+                             f"{len(header)} columns; leave a cell empty (a,,c) for the "
+                             "seed's default")
         doc = {k.strip(): v.strip() for k, v in row.items() if v and v.strip()}
         for k in ("height_mm", "length_m", "speed_kmh", "tyre_factor"):
             if k in doc:

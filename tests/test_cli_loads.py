@@ -84,6 +84,16 @@ def test_malformed_profile_file(tmp_path):
     assert "hump.csv" in res.stderr and "line 4" in res.stderr
 
 
+def test_profile_files_that_are_not_utf8_csv_are_named(tmp_path):
+    f = tmp_path / "excel.csv"
+    f.write_bytes("x_m;z_m (Höhe)\n0;0\n".encode("cp1252"))
+    res = run_cli("loads", "--profile-csv", str(f))
+    assert res.returncode == 2 and "Traceback" not in res.stderr
+    assert "excel.csv' is not UTF-8 text (byte 0xf6 at position 10)" in res.stderr
+    res = run_cli("loads", "--profile-csv", str(tmp_path))
+    assert res.returncode == 2 and "is a directory; give a CSV file" in res.stderr
+
+
 def test_tabulated_profile_runs(tmp_path):
     f = tmp_path / "hump.csv"
     x = np.linspace(-1.5, 1.5, 31)

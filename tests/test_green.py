@@ -133,14 +133,47 @@ def test_nodal_forces_match_the_direct_runs_spreading(test_green, half_model, sp
     assert ours.sum() == pytest.approx(-0.5 * f.sum())  # F/2 per axle on the half model
 
 
-def test_taper_is_smooth_and_bounded():
-    w = taper_weights(np.linspace(-4, 4, 801), 3.0, 1.0)
-    assert w.max() == 1.0 and w.min() == 0.0
-    assert np.all(np.abs(np.diff(w)) < 0.02)
-    assert taper_weights(np.array([0.0, 2.0, 2.5, 3.0, 3.5]), 3.0, 1.0).tolist() == \
-        pytest.approx([1.0, 1.0, 0.5, 0.0, 0.0])
-    forces = tapered_axle_forces(np.array([[-3.5, 0.0]]), np.array([[1e4, 1e4]]), 3.0, 1.0)
-    assert forces.tolist() == [[0.0, 1e4]]
+@pytest.mark.parametrize("half, taper", [(12.0, 3.0), (3.0, 1.0)])
+def test_taper_is_the_raised_cosine_with_zero_slope_at_its_ends(half, taper):
+    """The taper (README "Load path": the loads enter and leave through a 3 m cosine
+    taper; green.py: 1 for |x| <= P - taper, 0 beyond P, a cosine ramp between) against
+    its closed form w = 1/2 - 1/2 cos(pi s), s = (P - |x|) / taper, at interior points,
+    and its slope against w' = -(pi / (2 taper)) sin(pi s) sign(x): zero at both ends of
+    the ramp, so the force history has no kink there. A linear ramp w = s has the same
+    end values and midpoint but a slope of 1 / taper at the ends."""
+    from highfi.green import PRODUCTION_GREEN
+
+    assert (PRODUCTION_GREEN.path_half_length_m, PRODUCTION_GREEN.taper_m) == (12.0, 3.0)
+    # interior of the ramp, both sides of the path, away from the nodes of a closed form
+    s = np.array([0.05, 0.1, 0.25, 1 / 3, 0.6, 0.75, 0.9, 0.97])
+    for sign in (-1.0, 1.0):
+        x = sign * (half - s * taper)
+        expected = 0.5 - 0.5 * np.cos(np.pi * s)  # 0.0062, 0.024, 0.146, 0.25, ...
+        np.testing.assert_allclose(taper_weights(x, half, taper), expected, rtol=0,
+                                   atol=1e-14)
+        # slope by central differences (error (pi/T)^3 eps^2 / 12, below 1e-9 here)
+        eps = 1e-5 * taper
+        slope = (taper_weights(x + eps, half, taper) - taper_weights(x - eps, half, taper)) / (
+            2 * eps)
+        np.testing.assert_allclose(slope, -sign * np.pi / (2 * taper) * np.sin(np.pi * s),
+                                   rtol=0, atol=1e-6 / taper)
+    # flat outside the ramp, and zero slope at its two ends from inside: one-sided
+    # difference over eps = 1e-3 taper is (pi^2 / 4) eps / taper^2 = 2.5e-3 / taper for
+    # the cosine, 1 / taper for a linear ramp
+    eps = 1e-3 * taper
+    for sign in (-1.0, 1.0):
+        inner, outer = sign * (half - taper), sign * half
+        assert taper_weights(np.array([0.0, inner, 0.5 * inner]), half, taper).tolist() == [
+            1.0, 1.0, 1.0]
+        assert taper_weights(np.array([outer, outer + sign * eps, 2 * outer]), half,
+                             taper).tolist() == [0.0, 0.0, 0.0]
+        end_slopes = [(taper_weights(np.array([inner + sign * eps]), half, taper)[0] - 1.0),
+                      taper_weights(np.array([outer - sign * eps]), half, taper)[0]]
+        for d in end_slopes:
+            assert abs(d) / eps < 3e-3 / taper, (half, taper, d / eps)
+    forces = tapered_axle_forces(np.array([[-half - 0.5, 0.0, half - taper / 3]]),
+                                 np.array([[1e4, 1e4, 1e4]]), half, taper)
+    assert forces[0].tolist() == pytest.approx([0.0, 1e4, 1e4 * 0.25], abs=1e-9)  # s = 1/3
 
 
 def test_save_load_roundtrip_and_atomicity(tmp_path, test_green):

@@ -454,8 +454,105 @@ def test_line_weights():
     assert w.size == 0
 
 
-def test_direct_moving_load_static_limit_and_shape():
-    """A very slow load: the response equals the quasi-static solution under that load."""
+def _rigid_modes(model):
+    """The kept-DOF rigid motions the half model's symmetry plane y = 0 (u_y = 0) allows:
+    x and z translations and the rotation about y (u_x = z, u_z = -x): (n_dofs, 3)."""
+    x, _, z = model.mesh.p
+    one, zero = np.ones_like(x), np.zeros_like(x)
+    modes = [(one, zero, zero), (zero, zero, one), (z, zero, -x)]
+    return np.stack([np.stack(u, axis=1).ravel()[model.free_dofs] for u in modes], axis=1)
+
+
+def test_direct_moving_load_held_load_approaches_the_static_solution():
+    """Two axle loads ramped in and then held still: the late response must be the static
+    solution of the same K and load vector, reached at the decay rate of the slowest mode.
+
+    What "static" means here: the model has no Dirichlet boundary (Lysmer dashpots on the
+    x, y_max and bottom faces, u_y = 0 on the symmetry plane only), so K is singular, with
+    the three rigid motions R of :func:`_rigid_modes` as null space, and R^T F != 0: K u =
+    F has no solution. The long-time limit of M a + C v + K u = F under a constant F is a
+    deformation u_s plus a rigid drift at constant velocity R w resisted by the dashpots
+    (C R = C_dashpots R, the material damping beta K does not act on R):
+
+        R^T C R w = R^T F,    K u_s = F - C R w,    R^T u_s = 0 (a normalisation),
+
+    solved here with spsolve on the bordered matrix [[K, R], [R^T, 0]]. F is built by
+    hand (-F_axle / 2 on the z DOF of the wheel-track node under each axle, nodes at
+    integer x), not by highfi.ground's load spreading. At receivers on the surface line
+    x = 1 m the rigid part is a translation common to all receivers (x and z; none in
+    y): the displacement must equal u_s up to such a translation, the velocity R w.
+
+    Bounds: the slowest non-rigid mode of (M s^2 + C s + K) phi = 0 (sparse eigs of the
+    first-order form, independent of the time stepping) is overdamped, s = -3.53 /s on
+    this mesh (the next -6.9 /s). The 0.3 s ramp leaves a transient of at most 10 % (4 %
+    measured) of the static deformation and 20 % (19 %) of the drift velocity at 0.5 s;
+    2.49 s later e^(-3.53 x 2.49) = 1.5e-4 of it remains: 1.5e-5 and 3e-5 (measured
+    5.8e-6 and 1.6e-5), asserted 3e-5 and 1e-4. That the misfit is this decaying mode
+    and not a plateau (a wrong limit) is checked by its decay from 1.5 s to 2.5 s against
+    that eigenvalue's factor per Newmark step, (1 + s dt/2) / (1 - s dt/2), within 3 %
+    (measured 0.3 %; the -6.9 /s mode is down by e^-5 at 1.5 s)."""
+    soil = homogeneous(nu=0.3, beta=2e-3)
+    m = build_mesh(soil, TEST_SPEC)
+    model = model_from_mesh(m)
+    K, M, C, n = model.K, model.M, model.C, model.n_dofs
+    R = _rigid_modes(model)
+    assert np.abs(K @ R).max() < 1e-12 * abs(K).max()
+    axles = ((1.0, 2e4), (-1.0, 3e4))  # (x m, N, both wheels)
+    F = np.zeros(n)
+    for xa, fa in axles:
+        F[model.dofs([m.node_at(xa, 1.0, 0.0)], 2)] -= 0.5 * fa
+    assert abs((R.T @ F)[1]) == pytest.approx(0.5 * 5e4)  # no static equilibrium
+    w = np.linalg.solve(R.T @ (C @ R), R.T @ F)
+    bordered = sp.bmat([[K, sp.csr_matrix(R)], [sp.csr_matrix(R.T), None]], format="csc")
+    u_s = sla.spsolve(bordered, np.r_[F - C @ (R @ w), np.zeros(3)])[:n]
+    assert np.abs(K @ u_s - F + C @ (R @ w)).max() < 1e-9 * np.abs(F).max()
+    # slowest decaying mode: first-order form A z = s B z, z = (u, v)
+    eye = sp.identity(n, format="csr")
+    A = sp.bmat([[None, eye], [-K, -C]], format="csc")
+    B = sp.bmat([[eye, None], [None, M]], format="csc")
+    s = sla.eigs(A, k=8, M=B, sigma=-0.5, v0=np.ones(2 * n), return_eigenvectors=False)
+    decaying = s[s.real < -1e-6]
+    s_slow = decaying[np.argmax(decaying.real)]
+    assert abs(s_slow.imag) < 1e-6 and 1.0 < -s_slow.real < 10.0, s  # measured -3.534
+    assert np.sum(np.abs(s) < 1e-6) == 3  # the three rigid positions
+
+    dt, nt = 0.01, 300
+    t = np.arange(nt) * dt
+    x_m = np.array([np.full(nt, xa) for xa, _ in axles])
+    f_n = np.array([np.full(nt, fa) for _, fa in axles])
+    rec_y, rec_x = [1, 2, 3, 4], 1.0
+    res = direct_moving_load(newmark_system(model, dt, "superlu"), t, x_m, f_n, 1.0,
+                             receivers_y_m=rec_y, receiver_x_m=rec_x, ramp_s=0.3)
+    rec = m.receiver_nodes(rec_y, rec_x)
+    rec_dofs = np.stack([model.dofs(rec, c) for c in range(3)])  # (3, n_rec)
+
+    def at_receivers(vec):
+        return np.where(rec_dofs >= 0, vec[np.maximum(rec_dofs, 0)], 0.0)
+
+    us_r, drift_r = at_receivers(u_s), at_receivers(R @ w)
+    assert np.ptp(drift_r, axis=1) == pytest.approx([0, 0, 0], abs=1e-15)
+    assert np.ptp(us_r[2]) > 0.5 * np.abs(us_r).max()  # a deformation, not a translation
+
+    def misfit(k):
+        d = res.displacement_m[..., k] - us_r
+        d[[0, 2]] -= d[[0, 2]].mean(axis=1, keepdims=True)  # rigid translation removed
+        return np.abs(d).max() / np.abs(us_r).max()
+
+    def velocity_misfit(k):
+        return np.abs(res.velocity_m_s[..., k] - drift_r).max() / np.abs(drift_r).max()
+
+    assert misfit(nt - 1) < 3e-5, misfit(nt - 1)
+    assert velocity_misfit(nt - 1) < 1e-4, velocity_misfit(nt - 1)
+    sd = s_slow.real * dt
+    per_step = (1 + sd / 2) / (1 - sd / 2)
+    k1, k2 = 150, 250
+    for f in (misfit, velocity_misfit):
+        assert f(k2) / f(k1) == pytest.approx(per_step ** (k2 - k1), rel=0.03)
+
+
+def test_direct_moving_load_outputs_and_options():
+    """A slow moving pair of loads: output shapes, the AxleLoads entry point, the
+    ramp-in and the refused inputs (the physics of the static limit: the test above)."""
     soil = homogeneous(nu=0.3, beta=2e-3)
     m = build_mesh(soil, TEST_SPEC)
     model = model_from_mesh(m)
@@ -469,7 +566,8 @@ def test_direct_moving_load_static_limit_and_shape():
     assert np.all(np.isfinite(res.acceleration_m_s2))
     # downward loads push the surface down near the road
     assert res.displacement_m[2, 0, -1] < 0
-    # velocity is the derivative of displacement (trapezoidal rule of Newmark)
+    # the recorded u and v are the same samples of the Newmark state (its trapezoidal
+    # rule holds by construction: this checks the recording, not the physics)
     u, v = res.displacement_m, res.velocity_m_s
     assert np.allclose(np.diff(u, axis=-1), 0.5 * 0.01 * (v[..., 1:] + v[..., :-1]),
                        atol=1e-12 * np.abs(u).max())

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -163,6 +164,64 @@ def test_deep_grading_option():
         MeshSpec(depth_m=10.0, deep_grading_from_m=12.0)
 
 
+def _graded_sizes(length, start, cap, ratio):
+    """The mesh.py rule for a graded stretch, written out afresh: the fewest elements
+    start q, start q^2, ... (capped at ``cap``) with q <= ``ratio`` that fill ``length``,
+    q then set so that they fill it exactly."""
+    from scipy.optimize import brentq
+
+    def sizes(n, q):
+        return np.minimum(start * q ** np.arange(1, n + 1), cap)
+
+    n = 1
+    while sizes(n, ratio).sum() < length * (1 - 1e-12):
+        n += 1
+    if sizes(n, ratio).sum() <= length:
+        return sizes(n, ratio)
+    return sizes(n, brentq(lambda q: sizes(n, q).sum() - length, 1e-6, ratio, xtol=1e-15))
+
+
+def _quarter_model_dofs(soil, spec):
+    """DOFs of a quarter model from its spec (module docstring of highfi.mesh): nodes per
+    axis = the uniform stretch (extent / h + 1) plus the graded margin's elements (x, y)
+    or the elements of each layer's stretch in depth (z: grown from the size above by
+    z_grading_ratio to c_S / (N f_max), capped at max_size_factor h; the first at most
+    h; road layers take the smaller c_S of road and soil); 3 DOF per node, less the normal
+    DOF on each symmetry plane (u_y on y = 0: nx nz nodes, u_x on x = 0: ny nz)."""
+    h = spec.h_m
+    cap = spec.max_size_factor * h
+    # x, y: closed form of the margin's count: k elements h r^k below the cap (a geometric
+    # sum), then cap-sized ones for the rest
+    r = spec.grading_ratio
+    k = math.floor(math.log(cap / h) / math.log(r))
+    geometric = h * r * (r**k - 1) / (r - 1)
+    n_margin = k + math.ceil((spec.margin_m - geometric) / cap - 1e-9)
+    assert n_margin == _graded_sizes(spec.margin_m, h, cap, r).size
+    x0, x1 = spec.x_range_m
+    nx = round((x1 - x0) / h) + 1 + n_margin
+    ny = round(spec.y_max_m / h) + 1 + n_margin
+    # z: one stretch per layer between interfaces, from the surface down
+    planes = sorted({0.0, spec.depth_m, *(
+        d for d in soil.interface_depths_m + soil.road_interface_depths_m
+        if 0 < d < spec.depth_m)})
+    road = soil.road_interface_depths_m
+    n_elements_z, prev = 0, None
+    for top, bot in zip(planes[:-1], planes[1:], strict=True):
+        mid = 0.5 * (top + bot)
+        c_s = soil.layers[int(np.searchsorted(soil.interface_depths_m, mid))].c_s_m_s
+        if road and mid < road[-1]:
+            c_s = min(c_s, soil.road_layers[int(np.searchsorted(road, mid))].c_s_m_s)
+        target = min(c_s / (spec.points_per_wavelength * spec.f_max_hz), cap)
+        if prev is None:
+            target = min(target, h)
+            prev = target / spec.z_grading_ratio
+        seg = _graded_sizes(bot - top, prev, target, spec.z_grading_ratio)
+        n_elements_z += seg.size
+        prev = seg[-1]
+    nz = n_elements_z + 1
+    return 3 * nx * ny * nz - nx * nz - ny * nz
+
+
 def test_memory_estimate_against_measured_peaks():
     """The estimate of the Green's-function quarter models against peak RSS measured on
     this machine (docs/ground.md sections 6-7, README): ducarne2017, 235,857 DOF, 3.56 GB
@@ -180,6 +239,12 @@ def test_memory_estimate_against_measured_peaks():
         assert est.total_bytes / 1e9 == pytest.approx(measured_gb, rel=0.10), (soil.id, precision)
     q = production_green(DUCARNE2017).quarter_mesh
     d, s = estimate_memory(DUCARNE2017, q), estimate_memory(DUCARNE2017, q, "single")
-    assert d.n_dofs == 235857 and s.factor_bytes == pytest.approx(5 / 9 * d.factor_bytes, rel=1e-6)
+    assert d.n_dofs == _quarter_model_dofs(DUCARNE2017, q) == 235857  # the docs' figure
+    qs = production_green(site).quarter_mesh
+    assert estimate_memory(site, qs).n_dofs == _quarter_model_dofs(site, qs) == 487890
+    from highfi.ground import _dof_map
+
+    assert int(np.count_nonzero(_dof_map(build_mesh(DUCARNE2017, q)) >= 0)) == d.n_dofs
+    assert s.factor_bytes == pytest.approx(5 / 9 * d.factor_bytes, rel=1e-6)
     with pytest.raises(InputError, match="precision = 'half'"):
         estimate_memory(DUCARNE2017, q, "half")

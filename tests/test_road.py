@@ -34,10 +34,7 @@ def test_half_sine_is_sin_squared_with_zero_edge_slope():
     np.testing.assert_allclose(h.z(x), 0.1 * np.sin(np.pi * (x + L / 2) / L) ** 2, atol=1e-15)
     assert h.slope(-L / 2 + 1e-9) == pytest.approx(0.0, abs=1e-8)
     assert h.z(0.0) == pytest.approx(0.1)
-    # slope is the derivative of z (central difference)
-    xs = np.linspace(-1.7, 1.7, 7)
-    fd = (h.z(xs + 1e-6) - h.z(xs - 1e-6)) / 2e-6
-    np.testing.assert_allclose(h.slope(xs), fd, rtol=1e-6, atol=1e-9)
+    # slope: see test_slope_is_the_derivative_of_the_height
 
 
 def test_watts_is_a_circular_arc():
@@ -50,6 +47,29 @@ def test_watts_is_a_circular_arc():
     assert h.z(1.8) == pytest.approx(0.0, abs=1e-12)
     # edge slope about 4 h / L (DESIGN.md 3.3)
     assert h.max_slope == pytest.approx(4 * 0.1 / 3.6, rel=0.02)
+
+
+@pytest.mark.parametrize("hump", [
+    Hump.default("flat-top"), Hump("flat-top", 0.08, 2.5, plateau_m=0.9),
+    Hump.default("half-sine"), Hump("half-sine", 0.03, 1.1),
+    Hump.default("watts"), Hump("watts", 0.2, 0.9),  # a deep arc: edge slope 1.1
+    Hump.from_table([-1.0, -0.3, 0.2, 0.25, 1.4], [0.0, 0.04, 0.05, 0.01, 0.0]),
+], ids=lambda h: f"{h.shape}-{h.height_m:g}-{h.length_m:g}")
+def test_slope_is_the_derivative_of_the_height(hump):
+    """Hump.slope against a fourth-order central difference of Hump.z, before, on and after
+    the hump, for every shape, away from the kinks (edges, ramp ends, table nodes) where the
+    slope is one-sided. Step e = 0.1 mm: truncation e^4 |z^(5)| / 30 (about 1e-12 here) and
+    rounding 1.5 eps M / e, M the largest number in z's arithmetic (the Watts radius, 16 m:
+    5e-11), both well below the tolerance 1e-9, against largest slopes of 0.09-1.1."""
+    x0, x1 = hump.extent_m
+    x = np.linspace(x0 - 0.2, x1 + 0.2, 401) + 1.234e-4  # off the round numbers of the kinks
+    kinks = {"flat-top": [x0, -hump.plateau / 2, hump.plateau / 2, x1],
+             "tabulated": list(hump.x_table_m)}.get(hump.shape, [x0, x1])
+    x = x[np.min(np.abs(x[:, None] - np.array(kinks)), axis=1) > 3e-4]
+    e = 1e-4
+    fd = (hump.z(x - 2 * e) - 8 * hump.z(x - e) + 8 * hump.z(x + e) - hump.z(x + 2 * e)) / (12 * e)
+    assert np.max(np.abs(fd)) > 0.5 * hump.max_slope  # the grid sees the steep parts
+    np.testing.assert_allclose(hump.slope(x), fd, rtol=0, atol=1e-9)
 
 
 def test_profiles_are_zero_outside_and_continuous():

@@ -168,6 +168,10 @@ def test_bad_file_cases_structural(tmp_path):
         load_soil(_write(tmp_path, "id = \n"))
     with pytest.raises(InputError, match="cannot be read"):
         load_soil(tmp_path / "missing.toml")
+    latin1 = tmp_path / "latin1.toml"
+    latin1.write_bytes(GOOD.replace('name = "', 'name = "Gel\u00e4nde ').encode("cp1252"))
+    with pytest.raises(InputError, match="latin1.toml'.*not UTF-8 text \\(byte 0xe4"):
+        load_soil(latin1)
     # last layer with a finite thickness: not a half-space
     with pytest.raises(InputError, match="layer\\]\\] 2.*thickness_m"):
         load_soil(_write(tmp_path, GOOD.replace("[[layer]]\nyoungs",

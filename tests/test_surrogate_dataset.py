@@ -283,6 +283,15 @@ def test_load_dataset_errors(tmp_path):
     assert len(load_dataset(tmp_path)) == 6
 
 
+def test_an_out_that_is_a_file_is_refused(tmp_path):
+    f = tmp_path / "afile"
+    f.write_text("x")
+    for out in (f, f / "sub"):
+        with pytest.raises(InputError, match="afile' is a file, not a directory"):
+            generate(out, n=2, runner=ToyRunner(), progress=False)
+    assert f.read_text() == "x"
+
+
 def test_default_runner_needs_the_soils_green_function(tmp_path, monkeypatch):
     monkeypatch.setenv("HUMPVIB_DATA_DIR", str(tmp_path / "no-data"))
     with pytest.raises(InputError, match="Green's function|not available"):

@@ -269,6 +269,8 @@ def test_results_table_has_one_row_per_scenario_and_distance(gated):
      "watts,900,3.6,30,1\n", "line 3: height_mm = 900.*mm"),
     ("shape,height_mm,length_m,speed_kmh,tyre_factor\ncone,54,1.7,30,1\n", "line 2: shape"),
     ("shape,height_mm\nflat-top,54,1.7\n", "line 2: more values"),
+    ("shape,height_mm,length_m,speed_kmh\nhalf-sine,100,5\n",
+     "line 2: 3 values for the header's 4 columns; leave a cell empty"),
     ("shape,height_mm,length_m,speed_kmh,tyre_factor\n", "no scenarios"),
     ("", "empty file"),
 ])
@@ -277,6 +279,54 @@ def test_bad_csv_input_names_the_line_and_the_column(tmp_path, text, match):
     p.write_text(text)
     with pytest.raises(InputError, match=match):
         read_scenarios_csv(p)
+
+
+def test_files_that_are_no_utf8_csv_are_named(tmp_path):
+    p = tmp_path / "excel.csv"
+    p.write_bytes("shape,height_mm\nflat-top,54\n# Fl\u00e4che\n".encode("cp1252"))
+    with pytest.raises(InputError, match=r"--scenarios-csv: .*excel.csv' is not UTF-8 text "
+                                         r"\(byte 0xe4 at position 32\); save it as UTF-8"):
+        read_scenarios_csv(p)
+    with pytest.raises(InputError, match="is a directory; give a file"):
+        read_scenarios_csv(tmp_path)
+
+
+def test_a_list_is_answered_for_one_soil(tmp_path, capsys):
+    """The shipped surrogates (data/models/): a list whose soil column names one soil is
+    answered by that soil's surrogate; one that names two, or another soil than --soil or
+    --model's, is refused at its first such line."""
+    def predict(rows: list[str], *flags) -> tuple[int, str]:
+        p = tmp_path / "s.csv"
+        p.write_text("shape,speed_kmh,soil\n" + "".join(f"flat-top,30,{r}\n" for r in rows))
+        capsys.readouterr()
+        rc = main(["predict", "--scenarios-csv", str(p), "--surrogate-only", *flags])
+        return rc, capsys.readouterr().err
+
+    rc, err = predict(["example-site", ""])
+    assert rc == 0 and "2 scenarios of soil example-site" in err
+    rc, err = predict(["", ""])
+    assert rc == 0 and "2 scenarios of soil ducarne2017" in err
+    rc, err = predict(["ducarne2017", "example-site"])
+    assert rc == 2 and "its soil column names ducarne2017, example-site; one soil per" in err
+    rc, err = predict(["", "example-site"], "--soil", "ducarne2017")
+    assert rc == 2 and ("line 3: soil = 'example-site' in its soil column, but the list is "
+                        "answered for soil 'ducarne2017' (--soil)") in err
+    rc, err = predict(["example-site"], "--model", "data/models/ducarne2017")
+    assert rc == 2 and "(--model's soil)" in err
+    rc, err = predict(["nosuch"])
+    assert rc == 2 and ("its soil column: soil 'nosuch' has no registered surrogate" in err
+                        and "registered: ducarne2017, example-site" in err)
+
+
+def test_the_soil_of_one_prediction_is_an_id_or_a_soil_file(capsys):
+    assert main(["predict", "--soil", "data/soils/example_site.toml", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["scenario"]["soil"] == "example-site"
+    assert main(["predict", "--soil", "nosuch"]) == 2
+    assert ("--soil: soil 'nosuch' has no registered surrogate"
+            in capsys.readouterr().err)
+    assert main(["predict", "--soil", "example-site", "--model",
+                 "data/models/ducarne2017"]) == 2
+    assert "is the surrogate of soil 'ducarne2017'; give one of them" in capsys.readouterr().err
 
 
 def test_csv_defaults_and_the_soil(tmp_path):

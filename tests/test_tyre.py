@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from scipy.optimize import brentq
 
 from highfi.errors import InputError
 from highfi.road import Hump
@@ -46,6 +47,31 @@ def test_radial_spring_force_is_monotone_in_deflection():
     assert ratio == pytest.approx(4**1.5, rel=0.05)
 
 
+def test_flat_road_force_is_the_radial_spring_integral():
+    """The force shape against the closed-form integral of the radial-spring ring, not the
+    code's sum. Springs uniformly spread in angle (density k per radian) are compressed by
+    R - (R - d)/cos t for |t| < t* (cos t* = (R - d)/R) and push up with cos t, so
+
+        F / k = int_{-t*}^{t*} (R cos t - (R - d)) dt = 2 (R sin t* - (R - d) t*),
+
+    the quantity _vertical_force_shape returns (force per unit spring density, m rad;
+    effective_profile only equates shapes, so the density is implicitly F_static / shape(d0)
+    and the ring carries the static load at d0 = F_static / k_t). The code sums it over
+    rays h = 0.5 deg apart: a trapezoid rule (the integrand is 0 at +-90 deg) of a function
+    with a kink at each contact edge, where its slope is a = R sin t*. Off the grid, each
+    kink costs -(a h^2 / 2) B2(frac) with B2(u) = u^2 - u + 1/6, |B2| <= 1/6
+    (Euler-Maclaurin with offset), plus h^3 terms below R h^3 / 30: the tolerance.
+    (Without the cos t projection the force is 0.4 % larger at d = 10 mm and 1.7 % at
+    40 mm, 9 and 140 times the tolerance.)"""
+    h = np.radians(0.5)
+    for d in np.linspace(0.001, 0.04, 40):
+        code = _vertical_force_shape(radial_deflections([0.0], [R - d], R, lambda x: 0 * x))[0]
+        t_star = np.arccos((R - d) / R)
+        exact = 2 * (R * np.sin(t_star) - (R - d) * t_star)
+        tol = R * np.sin(t_star) * h**2 / 6 + R * h**3 / 30
+        assert abs(code - exact) <= tol, (d, code, exact, tol)
+
+
 def test_enveloping_smooths_a_step():
     """Over a 40 mm step (a tabulated steep ramp) the point follower jumps over 1 mm while
     the rolling tyre rises over roughly its contact length, without a kink."""
@@ -66,6 +92,121 @@ def test_enveloping_smooths_a_step():
     assert np.max(np.abs(np.gradient(wr, x))) < 1.0
     # both end on the step height
     assert radial.height(1.0) == pytest.approx(0.04, abs=1e-8)
+
+
+def _ray_force(road_z, x_c, z_c, theta):
+    """Radial-spring force shape (force per unit spring density, as in the flat-road test)
+    of a tyre centred at (x_c, z_c), from the model's definition: along each ray t from the
+    downward vertical, the first road point is the root of g(s) = z_c - s cos t -
+    z(x_c + s sin t), found by bisection (g decreases along the ray while |z'| tan|t| < 1);
+    the spring is compressed by R - s if s < R and pushes up with cos t; trapezoid rule over
+    the rays. Returns (force, integrand)."""
+    st, ct = np.sin(theta), np.cos(theta)
+
+    def g(s):
+        return z_c - s * ct - road_z(x_c + s * st)
+
+    lo, hi = np.zeros_like(theta), np.full_like(theta, R)
+    touch = g(hi) < 0
+    for _ in range(50):  # R / 2^50
+        mid = 0.5 * (lo + hi)
+        below = g(mid) < 0
+        lo, hi = np.where(below, lo, mid), np.where(below, mid, hi)
+    f = np.where(touch, R - hi, 0.0) * ct
+    return np.trapezoid(f, theta), f
+
+
+@pytest.mark.parametrize("hump", [
+    Hump.default("half-sine"),
+    # asymmetric: the seed's 0.27 ramp up, a plateau, a 0.1 ramp down
+    Hump.from_table([-0.7, -0.5, 0.5, 1.04], [0.0, 0.054, 0.054, 0.0]),
+], ids=["half-sine", "ramps"])
+def test_effective_profile_is_the_equal_force_centre_height(hump):
+    """highfi.tyre's effective profile against a brute-force one: at each wheel position
+    the centre height at which the radial-spring force on the road (_ray_force: rays
+    0.05 deg apart, exact ray-road intersections) equals the flat-road force at the static
+    deflection, by brentq, minus the flat-road centre height R - d0.
+
+    Tolerance, position by position: the code sums the force over rays h = 0.5 deg apart;
+    as on the flat road its error is that of the trapezoid rule at the kinks of the
+    integrand at the contact edges, at most a h^2 / 12 per edge (a: the integrand's slope
+    there, read off the dense reference) plus h^3 terms (allowance R h^3), on the road and
+    on the flat-road target; the code's 4 fixed-point steps per ray s <- (z_c - z(x_c + s sin
+    t)) / cos t, started at s = R, contract by q = max|z'| tan t, so they leave at most q^4
+    of each spring's compression (q^4 F0 in all). Divided by the force's rate dF/dz_c (a
+    central difference of the reference) that is the height error allowed, 6.5-16 um here,
+    for actual errors below 0.4 of it; the reference's own quadrature (h / 10) adds 1 %."""
+    prof = effective_profile(hump, R, D0, "radial")
+    h, h_ref = np.radians(0.5), np.radians(0.05)
+    x_road = np.linspace(hump.extent_m[0], hump.extent_m[1], 20001)
+    z_road = hump.z(x_road)
+    relief, max_slope = np.ptp(z_road), np.max(np.abs(np.diff(z_road) / np.diff(x_road)))
+    # rays beyond t_reach cannot touch a road no higher than `relief`
+    t_reach = np.arccos((R - D0 - relief - 2e-3) / R)
+    assert max_slope * np.tan(t_reach) < 0.5  # g monotone along every ray: one root
+    theta = np.linspace(-t_reach, t_reach, 2 * int(np.ceil(t_reach / h_ref)) + 1)
+    f0, _ = _ray_force(lambda x: 0 * x, 0.0, R - D0, theta)
+    t0 = np.arccos((R - D0) / R)
+    assert f0 == pytest.approx(2 * (R * np.sin(t0) - (R - D0) * t0), rel=1e-6)
+    for i in np.linspace(0, prof.x_m.size - 1, 30).astype(int):  # over the whole grid
+        x_c = prof.x_m[i]
+        z_c = brentq(lambda z, xc: _ray_force(hump.z, xc, z, theta)[0] - f0,
+                     R - D0 - 1e-3, R - D0 + relief + 1e-3, args=(x_c,), xtol=1e-13)
+        _, f = _ray_force(hump.z, x_c, z_c, theta)
+        on = np.flatnonzero(f > 0)
+        assert np.all(f[on[0]:on[-1] + 1] > 0)  # one contact patch: two edges
+        a = (f[on[0] + 1] - f[on[0]] + f[on[-1] - 1] - f[on[-1]]) / (theta[1] - theta[0])
+        rate = -(_ray_force(hump.z, x_c, z_c + 1e-6, theta)[0]
+                 - _ray_force(hump.z, x_c, z_c - 1e-6, theta)[0]) / 2e-6
+        q = max_slope * np.tan(np.max(np.abs(theta[on])))
+        quadrature = (h**2 + h_ref**2) / 12 * (a + 2 * R * np.sin(t0)) + R * h**3
+        tol = (quadrature + q**4 * f0) / rate
+        assert abs(prof.w_m[i] - (z_c - (R - D0))) <= tol, (x_c, prof.w_m[i], z_c - R + D0, tol)
+
+
+def _first_contact_force(road_z, x_c, z_c, theta, n_s=4000):
+    """As _ray_force, but each ray's first road point (the smallest s with g(s) <= 0) is
+    found by sampling g at n_s points along the ray, then bisecting the first bracket: right
+    for roads steeper than the rays (several roots along one ray)."""
+    st, ct = np.sin(theta), np.cos(theta)
+    s = np.linspace(0.0, R, n_s)[:, None]
+    below = (z_c - s * ct - road_z(x_c + s * st)) <= 0
+    touch = below.any(axis=0)
+    k = np.argmax(below, axis=0)
+    hi = np.where(touch, s[k, 0], R)
+    lo = np.where(touch, s[np.maximum(k - 1, 0), 0], R)
+    for _ in range(40):
+        mid = 0.5 * (lo + hi)
+        b = (z_c - mid * ct - road_z(x_c + mid * st)) <= 0
+        lo, hi = np.where(b, lo, mid), np.where(b, mid, hi)
+    return np.trapezoid(np.where(touch, R - hi, 0.0) * ct, theta)
+
+
+@pytest.mark.xfail(strict=True, reason="KNOWN BUG (session 33): the tyre finds where a ray "
+                   "meets the road with 4 fixed-point steps, which converge only where |z'| "
+                   "tan t << 1; on steep ramps and steps the profile is 0.1-0.5 mm off (and "
+                   "the indicators of steep flat-tops up to a few %). Fix: a bracketed "
+                   "first-root search per ray; then drop this marker.")
+@pytest.mark.parametrize("hump", [
+    Hump("flat-top", 0.2, 1.0),  # in the surrogate's domain: ramps of slope 1.7
+    Hump.from_table([-0.6, -0.3, -0.2999, 0.2999, 0.3, 0.6],
+                    [0.0, 0.0, 0.04, 0.04, 0.0, 0.0]),  # a 40 mm kerb-like step
+], ids=["steep-flat-top", "step"])
+def test_effective_profile_on_steep_roads(hump):
+    """The effective profile against the equal-force centre height with each ray's first
+    road point found by a search along the ray (_first_contact_force), at wheel positions
+    over the ramps. 50 um: the quadrature error of the test above is 6.5-16 um."""
+    prof = effective_profile(hump, R, D0, "radial")
+    theta = np.radians(np.arange(-89.0, 89.0 + 1e-9, 0.05))
+    f0 = _first_contact_force(lambda x: 0 * x, 0.0, R - D0, theta)
+    relief = float(np.ptp(hump.z(np.linspace(*hump.extent_m, 4001))))
+    x0 = hump.extent_m[0]
+    for x_c in np.linspace(x0 - 0.2, x0 + 0.5, 15):
+        i = int(np.argmin(np.abs(prof.x_m - x_c)))
+        z_c = brentq(lambda z, xc: _first_contact_force(hump.z, xc, z, theta) - f0,
+                     R - D0 - 1e-3, R - D0 + relief + 1e-3, args=(prof.x_m[i],), xtol=1e-12)
+        assert abs(prof.w_m[i] - (z_c - (R - D0))) <= 50e-6, (prof.x_m[i], prof.w_m[i],
+                                                              z_c - (R - D0))
 
 
 def test_stiffer_tyre_envelops_less():
