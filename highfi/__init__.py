@@ -5,7 +5,7 @@ SI units throughout the library; CLI and app convert at their edges.
     from highfi import Scenario, Hump, run      # run(scenario, method="green" | "direct")
 """
 
-__version__ = "0.4.0"
+__version__ = "0.5.0"
 
 from highfi.road import Hump  # noqa: E402
 from highfi.scenario import Result, Scenario  # noqa: E402

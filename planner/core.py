@@ -363,12 +363,16 @@ def gate_reason(gate, score: float, meta: dict) -> str:
 def stale_model_notes(meta: dict) -> list[str]:
     """Why a surrogate's numbers may differ from the full solver of this code: its training
     set was made by another code version whose numbers differ ([] if it was made by this
-    one, by one with the same numbers (surrogate.dataset.SAME_RESULTS) or says nothing)."""
+    one, by one with the same numbers (surrogate.dataset.SAME_RESULTS), by one whose
+    numbers changed on steep humps only, which the model leaves to the full solver
+    (surrogate.dataset.STEEP_HUMPS_CHANGED), or says nothing)."""
     import highfi
-    from surrogate.dataset import results_unchanged_since
+    from surrogate.dataset import STEEP_HUMPS_CHANGED, results_unchanged_since
 
     made_by = ((meta.get("dataset") or {}).get("code_version"))
-    if not made_by or results_unchanged_since(made_by):
+    # a version whose numbers changed on steep humps only: the model takes those as
+    # outside its domain (the full solver answers them), and agrees elsewhere (to 4e-4)
+    if not made_by or results_unchanged_since(made_by) or made_by in STEEP_HUMPS_CHANGED:
         return []
     return [f"This surrogate was trained on full-solver results of code version {made_by}; "
             f"the full solver is now {highfi.__version__}, whose results can differ (see "

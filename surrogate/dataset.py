@@ -658,9 +658,12 @@ def generate(
             diff = []
             manifest["design"]["design_sha256"] = old["design"]["design_sha256"]
         if diff:
+            why = NOT_REUSABLE.get(str(made_by)) if "code_version" in diff else None
             raise InputError(f"dataset {str(out)!r} holds a different dataset (differs in: "
                              f"{', '.join(diff)}); resume only with the same parameters, or "
-                             "use another directory")
+                             "use another directory"
+                             + (f" (it was made by code version {made_by}: {why})" if why
+                                else ""))
         if other_version:
             _check_stored_rows(load_dataset(out), runner, manifest,
                                f"dataset {str(out)!r} (made by code version {made_by}, "
@@ -859,19 +862,44 @@ def _with_reused(a: int, b: int, ix: np.ndarray, run_out: np.ndarray, run_err: l
 
 #: Code versions whose sets this version reproduces bit for bit, each with the runner it
 #: names (only defaults changed since), and what changed.
-SAME_RESULTS = {
-    "0.3.0": "0.3.0 -> 0.4.0: only the default vehicle integrator changed (to foh); each "
-             "runner a set names (highfi.pipeline.run: DOP853, highfi.pipeline.run"
-             "[integrator=foh]) gives the numbers it gave",
+#: (Up to 0.4.0: 0.3.0, whose sets 0.4.0 reproduced: only the default vehicle integrator
+#: changed in 0.4.0. None since 0.5.0.)
+SAME_RESULTS: dict[str, str] = {}
+
+#: Above this largest hump slope (-) a set of a version of :data:`STEEP_HUMPS_CHANGED`
+#: differs from this version's numbers; at or below it by at most 4e-4 (relative) in the
+#: indicators, measured on 390 scenarios of the ducarne2017 design (docs/tyre.md).
+STEEP_SLOPE = 0.3
+
+#: Code versions whose numbers 0.5.0 changed on steep humps only: a model trained on a set
+#: of one of them takes humps steeper than :data:`STEEP_SLOPE` as outside its domain.
+STEEP_HUMPS_CHANGED = {
+    v: f"{v} -> 0.5.0: the tyre finds where each radial spring meets the road by a search "
+       "along its ray where the fixed-point steps of up to 0.4.0 may not (highfi.tyre): "
+       "flat-tops whose ramps are steeper than about 0.5 change by up to 27 %, the "
+       f"scenarios whose hump is at most {STEEP_SLOPE} steep by at most 4e-4, many not at "
+       "all"
+    for v in ("0.3.0", "0.4.0")
 }
 
-#: Code versions whose sets no later version can reuse, and why (every scenario changed).
+#: Code versions whose sets no later version can reuse, and why.
 NOT_REUSABLE = {
-    v: f"{v} -> 0.3.0: the axle loads are spread on the path nodes with Keys' cubic kernel "
-       "instead of the linear shape functions (highfi.ground.spreading_weights), which "
-       "changes every scenario's result"
-    for v in ("0.1.0", "0.2.0")
+    **{v: f"{v} -> 0.3.0: the axle loads are spread on the path nodes with Keys' cubic "
+          "kernel instead of the linear shape functions (highfi.ground.spreading_weights), "
+          "which changes every scenario's result"
+       for v in ("0.1.0", "0.2.0")},
+    # which scenarios changed is known only from each one's tyre profile (about 40 ms):
+    # no cheaper rule than running them
+    **{v: text + "; which did is known only by computing each one's tyre profile"
+       for v, text in STEEP_HUMPS_CHANGED.items()},
 }
+
+
+def steep_limit(code_version: str | None) -> float | None:
+    """The largest hump slope up to which a set of ``code_version`` has this version's
+    numbers (to 4e-4), if only steeper humps changed since (:data:`STEEP_HUMPS_CHANGED`);
+    None otherwise (the same numbers everywhere, or no such rule)."""
+    return STEEP_SLOPE if code_version in STEEP_HUMPS_CHANGED else None
 
 
 def changed_since(code_version: str, runner=None, soil_id: str = "ducarne2017",

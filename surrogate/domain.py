@@ -435,6 +435,21 @@ def scenario_inputs(scenarios) -> tuple[np.ndarray, np.ndarray]:
 _SHAPE_INDEX = {shape: i for i, shape in enumerate(SHAPES)}
 
 
+def max_slopes(shape_idx: np.ndarray, cont: np.ndarray) -> np.ndarray:
+    """(n,) the largest |dz/dx| of each scenario's hump (highfi.road.Hump.max_slope, in
+    closed form per shape): the flat-top's ramps (with the seed's plateau fraction), the
+    half-sine's pi h / L, the Watts arc's edge slope."""
+    from highfi.road import FLAT_TOP_PLATEAU_FRACTION
+
+    shape_idx = np.asarray(shape_idx)
+    h, length = np.asarray(cont)[:, 0], np.asarray(cont)[:, 1]
+    radius = (length**2 / 4 + h**2) / (2 * h)
+    return np.select(
+        [shape_idx == 0, shape_idx == 1, shape_idx == 2],
+        [h / (length * (1 - FLAT_TOP_PLATEAU_FRACTION) / 2), np.pi * h / length,
+         (length / 2) / (radius - h)])
+
+
 def in_box(cont: np.ndarray, bounds: dict[str, tuple[float, float]] = BOUNDS,
            rtol: float = 1e-9) -> np.ndarray:
     """Boolean (n,): every continuous input within its bounds (with a relative tolerance

@@ -226,6 +226,12 @@ class SurrogateModel:
                 INTERVAL_SCALES[0], None, None)
         # the accuracy gate (surrogate gate, surrogate.gate): which predictions to answer
         self.gate: Gate | None = gate_of(meta, self.interval_factor is not None)
+        # a set of a code version whose numbers changed since on steep humps only: those
+        # are outside this model's domain (surrogate.dataset.STEEP_HUMPS_CHANGED)
+        from surrogate.dataset import steep_limit
+
+        self.made_by = (meta.get("dataset") or {}).get("code_version")
+        self.steep_limit: float | None = steep_limit(self.made_by)
 
     def answered(self, pred: Prediction) -> np.ndarray:
         """(n,) True where the surrogate should answer: in its domain and, for a model
@@ -305,6 +311,8 @@ class SurrogateModel:
             ok &= shape_idx == domain.SHAPES.index(self.shape)
         if vehicle_ok is not None:
             ok &= vehicle_ok
+        if self.steep_limit is not None:
+            ok &= domain.max_slopes(shape_idx, cont) <= self.steep_limit
         half = None if self.interval_factor is None else scale * self.interval_factor
         return Prediction(value, spread, in_box, ok, half, scale)
 
@@ -372,11 +380,23 @@ class SurrogateModel:
             why.append(f"vehicle = {scenario.vehicle!r}; trained for {self.vehicle!r}")
         if scenario.contact != "radial":
             why.append(f"contact = {scenario.contact!r}; trained for 'radial'")
+        if self.steep_limit is not None:
+            slope = float(domain.max_slopes(shape_idx, cont)[0])
+            if slope > self.steep_limit:
+                why.append(f"hump slope {slope:.2f} above {self.steep_limit:g}: this model was "
+                           f"trained on the full solver of code version {self.made_by}, "
+                           f"whose tyre contact on steep humps {highfi_version()} corrected")
         spread = self.predict_arrays(shape_idx, cont).spread.max()
         if spread > self.spread_threshold:
             why.append(f"ensemble spread {spread:.3g} above the threshold "
                        f"{self.spread_threshold:.3g}")
         return why
+
+
+def highfi_version() -> str:
+    import highfi
+
+    return highfi.__version__
 
 
 def gate_of(meta: dict, has_interval: bool) -> Gate | None:

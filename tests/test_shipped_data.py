@@ -67,7 +67,7 @@ def test_the_test_split_figures_are_those_recorded(shipped):
 
 def test_the_gate_serves_what_was_recorded(shipped):
     """The gate's threshold set again from the validation split, and what it serves on
-    both splits: the figures of README's tables (ducarne2017: 74 % of the test scenarios
+    both splits: the figures of README's tables (ducarne2017: 68.5 % of the test scenarios
     answered by the surrogate, every cell at both targets)."""
     model, df, _ = shipped
     rec = model.meta["gate"]
@@ -80,4 +80,5 @@ def test_the_gate_serves_what_was_recorded(shipped):
         assert now[split]["answered_fraction"] == pytest.approx(
             rec[split]["answered_fraction"], abs=2 / rec[split]["n_scenarios"])
         assert now[split]["worst_p95"] == pytest.approx(rec[split]["worst_p95"], rel=1e-3)
-    assert now["test"]["cells_at_both_targets"] == 184
+    if model.soil == "ducarne2017":   # the example site's 4,000 scenarios: 183 on test
+        assert now["test"]["cells_at_both_targets"] == 184

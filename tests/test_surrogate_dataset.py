@@ -797,6 +797,26 @@ def _old_set(path, monkeypatch, n=120, version="0.0.1"):
     return path
 
 
+def test_a_set_of_0_4_0_is_not_resumed_and_its_model_leaves_steep_humps(tmp_path,
+                                                                        monkeypatch):
+    """0.5.0 changed the tyre's contact on steep humps: a 0.4.0 set is neither resumed nor
+    reused (no cheap rule says which rows changed), and the app shows no staleness note
+    for its model, which leaves humps steeper than STEEP_SLOPE to the full solver."""
+    from planner.core import stale_model_notes
+    from surrogate.dataset import STEEP_SLOPE, steep_limit
+
+    old = _old_set(tmp_path / "old", monkeypatch, version="0.4.0")
+    kw = {"runner": ToyRunner(), "progress": False, "shard_size": 20}
+    with pytest.raises(InputError, match="0.4.0.*tyre.*steep"):
+        generate(tmp_path / "b", n=120, seed=5, reuse=old, **kw)
+    with pytest.raises(InputError, match="differs in: code_version.*made by code version "
+                                         "0.4.0: 0.4.0 -> 0.5.0: the tyre"):
+        generate(old, n=140, seed=5, **kw)   # resumed or grown in place
+    assert steep_limit("0.4.0") == steep_limit("0.3.0") == STEEP_SLOPE
+    assert steep_limit(highfi.__version__) is None and steep_limit("0.2.0") is None
+    assert stale_model_notes({"dataset": {"code_version": "0.4.0"}}) == []
+
+
 def test_reuse_runs_the_changed_scenarios_only_and_equals_a_fresh_set(tmp_path, monkeypatch):
     from surrogate.dataset import N_REUSE_CHECKS
 
@@ -850,13 +870,17 @@ def test_reuse_refuses_what_it_cannot_copy(tmp_path, monkeypatch):
 
 
 def test_a_set_of_a_version_with_the_same_numbers_is_copied_in_full(tmp_path, monkeypatch):
-    """0.3.0 -> 0.4.0 changed the default integrator only: a 0.3.0 set is brought over
-    whole (its rows checked bit for bit on a few), and the app does not call its model
-    stale."""
+    """A version this one reproduces (as 0.4.0 did 0.3.0's sets: only the default
+    integrator changed; none since 0.5.0, so one is put in SAME_RESULTS here): its set is
+    brought over whole (its rows checked bit for bit on a few), and the app does not call
+    its model stale."""
+    import surrogate.dataset as ds
     from planner.core import stale_model_notes
-    from surrogate.dataset import N_REUSE_CHECKS, SAME_RESULTS
+    from surrogate.dataset import N_REUSE_CHECKS
 
-    assert "0.3.0" in SAME_RESULTS and highfi.__version__ not in SAME_RESULTS
+    monkeypatch.setattr(ds, "SAME_RESULTS", {"0.3.0": "0.3.0 -> this: only the default "
+                                                      "vehicle integrator changed"})
+    assert highfi.__version__ not in ds.SAME_RESULTS
     old = _old_set(tmp_path / "old", monkeypatch, version="0.3.0")
     runner = CountingToyRunner()
     new = generate(tmp_path / "new", n=120, seed=5, runner=runner, progress=False,
@@ -883,4 +907,5 @@ def test_a_set_of_a_version_with_the_same_numbers_is_copied_in_full(tmp_path, mo
                  progress=False, shard_size=20)
     assert read_manifest(wrong)["code_version"] == "0.3.0"  # left as it was
     assert stale_model_notes({"dataset": {"code_version": "0.3.0"}}) == []
+    monkeypatch.setattr(ds, "SAME_RESULTS", {})
     assert "code version 0.2.0" in stale_model_notes({"dataset": {"code_version": "0.2.0"}})[0]

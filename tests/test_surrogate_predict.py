@@ -142,6 +142,30 @@ def test_box_check(model, key, inside, outside):
     assert len(why) == 1 and why[0].startswith(key) and "outside the training domain" in why[0]
 
 
+def test_a_model_of_0_4_0_leaves_steep_humps_to_the_full_solver(model):
+    """A model whose training set 0.4.0 made: humps steeper than STEEP_SLOPE (whose numbers
+    0.5.0's tyre changed) are outside its domain, with the reason; gentler ones and a
+    model of this version's set are not affected. The slope is the hump's own
+    (highfi.road.Hump.max_slope)."""
+    from surrogate.dataset import STEEP_SLOPE
+    from surrogate.predict import SurrogateModel
+
+    steep = Scenario.from_dict(SEED_CASE | {"height_mm": 100.0, "length_m": 1.5})
+    gentle = Scenario.from_dict(SEED_CASE | {"height_mm": 50.0, "length_m": 3.0})
+    assert steep.hump.max_slope > STEEP_SLOPE > gentle.hump.max_slope
+    old = SurrogateModel(model.ensemble, model.meta | {
+        "dataset": model.meta["dataset"] | {"code_version": "0.4.0"}})
+    assert [r.in_domain for r in old.predict([steep, gentle])] == [False, True]
+    assert [r.in_domain for r in model.predict([steep, gentle])] == [True, True]
+    (why,) = old.domain_report(steep)
+    assert f"hump slope {steep.hump.max_slope:.2f} above 0.3" in why and "0.4.0" in why
+    assert old.domain_report(gentle) == [] and model.domain_report(steep) == []
+    # the same values, only the domain differs
+    np.testing.assert_array_equal(old.predict_arrays(*domain.scenario_inputs([steep]))
+                                  .value_m_s, model.predict_arrays(
+                                      *domain.scenario_inputs([steep])).value_m_s)
+
+
 def test_spread_threshold_and_other_vehicle(model):
     s = Scenario.from_dict(SEED_CASE)
     old = model.spread_threshold
@@ -497,7 +521,11 @@ def test_retrain_stages_resume_and_register(tmp_path, monkeypatch):
         "code_version"] == "0.2.0"
     assert not any("dataset: done before" in s or "train: done before" in s for s in log)
     assert load_model("example-site").meta["dataset"]["code_version"] == highfi.__version__
-    # a set of a version with the same numbers (0.3.0) and of this runner is kept ...
+    # a set of a version with the same numbers (as 0.3.0 was for 0.4.0; none since 0.5.0,
+    # so one is put in SAME_RESULTS here) and of this runner is kept ...
+    import surrogate.dataset
+
+    monkeypatch.setattr(surrogate.dataset, "SAME_RESULTS", {"0.3.0": "same numbers (a test)"})
     doc = json.loads(man.read_text())
     man.write_text(json.dumps(doc | {"code_version": "0.3.0"}))
     log = []

@@ -182,20 +182,20 @@ def _first_contact_force(road_z, x_c, z_c, theta, n_s=4000):
     return np.trapezoid(np.where(touch, R - hi, 0.0) * ct, theta)
 
 
-@pytest.mark.xfail(strict=True, reason="KNOWN BUG (session 33): the tyre finds where a ray "
-                   "meets the road with 4 fixed-point steps, which converge only where |z'| "
-                   "tan t << 1; on steep ramps and steps the profile is 0.1-0.5 mm off (and "
-                   "the indicators of steep flat-tops up to a few %). Fix: a bracketed "
-                   "first-root search per ray; then drop this marker.")
 @pytest.mark.parametrize("hump", [
     Hump("flat-top", 0.2, 1.0),  # in the surrogate's domain: ramps of slope 1.7
-    Hump.from_table([-0.6, -0.3, -0.2999, 0.2999, 0.3, 0.6],
-                    [0.0, 0.0, 0.04, 0.04, 0.0, 0.0]),  # a 40 mm kerb-like step
+    Hump.from_table([-0.6, -0.3, -0.29, 0.29, 0.3, 0.6],
+                    [0.0, 0.0, 0.04, 0.04, 0.0, 0.0]),  # a 40 mm step, ramps of slope 4
 ], ids=["steep-flat-top", "step"])
 def test_effective_profile_on_steep_roads(hump):
     """The effective profile against the equal-force centre height with each ray's first
     road point found by a search along the ray (_first_contact_force), at wheel positions
-    over the ramps. 50 um: the quadrature error of the test above is 6.5-16 um."""
+    over the ramps. 50 um: the quadrature error of the test above is 6.5-16 um. Up to code
+    version 0.4.0 the 4 fixed-point steps alone were used; they diverge where the road is
+    steeper than the ray (|z'| tan t > 1), and were 25 mm (flat-top) and 0.59 mm (step) off.
+    (A vertical face is not tested: there one ray of the 0.5 degree fan switches from the
+    face to the road below at once, and the force jumps by up to h cos t dt, 0.1-0.7 mm of
+    centre height for a 40 mm step; that is the fan's resolution, not the search's.)"""
     prof = effective_profile(hump, R, D0, "radial")
     theta = np.radians(np.arange(-89.0, 89.0 + 1e-9, 0.05))
     f0 = _first_contact_force(lambda x: 0 * x, 0.0, R - D0, theta)
@@ -207,6 +207,15 @@ def test_effective_profile_on_steep_roads(hump):
                      R - D0 - 1e-3, R - D0 + relief + 1e-3, args=(prof.x_m[i],), xtol=1e-12)
         assert abs(prof.w_m[i] - (z_c - (R - D0))) <= 50e-6, (prof.x_m[i], prof.w_m[i],
                                                               z_c - (R - D0))
+
+
+def test_gentle_humps_need_no_search_and_steep_ones_do():
+    """The search along a ray (code version 0.5.0) runs only where the fixed-point steps
+    may not give the first road point; the seed's half-sine and Watts humps need none, so
+    their profiles are those of 0.4.0 bit for bit; a steep flat-top needs it."""
+    for shape in ("half-sine", "watts"):
+        assert effective_profile(Hump.default(shape), R, D0, "radial").searched_rays == 0
+    assert effective_profile(Hump("flat-top", 0.2, 1.0), R, D0, "radial").searched_rays > 0
 
 
 def test_stiffer_tyre_envelops_less():
