@@ -200,7 +200,9 @@ def apptest_bench(data: Path, repeat: int) -> dict:
     # one batch) both computed again (a speed change reuses the sweep)
     hump_ms = []
     for i in range(repeat):
-        at.number_input(key="height_mm").set_value(60.0 + 2.5 * i)
+        # lower than the seed's 54 mm: its ramps stay below the 0.3 slope above which a
+        # model of a 0.4.0 set defers to the full solver (docs/tyre.md)
+        at.number_input(key="height_mm").set_value(50.0 - 2.5 * i)
         at.run()
         hump_ms.append(at.session_state["last_run_ms"])
         assert at.session_state["current_doc"]["source"] == "surrogate", "not a surrogate run"
