@@ -379,12 +379,13 @@ def test_fallback_equals_the_highfi_run_command(data):
     assert cli == d
 
 
-def test_models_green_functions_and_results_are_cached(demo_dir, tmp_path, monkeypatch):
+def _count_loads_and_predictions(monkeypatch) -> dict:
+    """Counts, from now on, of surrogate.load_model, the Green's function file read behind
+    highfi.pipeline.get_green (which the app and run() both call) and the surrogate's
+    forward passes (each still runs)."""
     import surrogate
     from surrogate.predict import SurrogateModel
 
-    root = _copy_data(demo_dir, tmp_path, model=True)  # new files: new cache keys
-    monkeypatch.setenv("HUMPVIB_DATA_DIR", str(root))
     counts = {"load_model": 0, "load_green": 0, "predict": 0}
 
     def counted(name, fn):
@@ -394,11 +395,18 @@ def test_models_green_functions_and_results_are_cached(demo_dir, tmp_path, monke
         return wrapper
 
     monkeypatch.setattr(surrogate, "load_model", counted("load_model", surrogate.load_model))
-    # the file read behind highfi.pipeline.get_green (which the app and run() both call)
     monkeypatch.setattr(highfi.pipeline, "load_green",
                         counted("load_green", highfi.pipeline.load_green))
     monkeypatch.setattr(SurrogateModel, "predict_with_arrays",
                         counted("predict", SurrogateModel.predict_with_arrays))
+    return counts
+
+
+def test_models_green_functions_and_results_are_cached(demo_dir, tmp_path, monkeypatch):
+
+    root = _copy_data(demo_dir, tmp_path, model=True)  # new files: new cache keys
+    monkeypatch.setenv("HUMPVIB_DATA_DIR", str(root))
+    counts = _count_loads_and_predictions(monkeypatch)
     at = run_app()
     for v in (40.0, 30.0, 40.0, 30.0):  # two scenarios, each asked for twice
         at.number_input(key="speed_kmh").set_value(v).run()
@@ -415,28 +423,18 @@ def test_the_warm_up_computes_what_the_first_session_asks_for(demo_dir, tmp_path
     """planner.cache.warm_up (what `streamlit run app.py` starts with the server) fills the
     caches with the default page's model, estimate and speed sweep: the first session
     after it loads and predicts nothing, and shows what a session without it shows."""
-    import surrogate
     from planner import cache
-    from surrogate.predict import SurrogateModel
 
     root = _copy_data(demo_dir, tmp_path, model=True)  # new files: new cache keys
     monkeypatch.setenv("HUMPVIB_DATA_DIR", str(root))
-    counts = {"load_model": 0, "predict": 0}
-
-    def counted(name, fn):
-        def wrapper(*a, **k):
-            counts[name] += 1
-            return fn(*a, **k)
-        return wrapper
-
-    monkeypatch.setattr(surrogate, "load_model", counted("load_model", surrogate.load_model))
-    monkeypatch.setattr(SurrogateModel, "predict_with_arrays",
-                        counted("predict", SurrogateModel.predict_with_arrays))
+    counts = _count_loads_and_predictions(monkeypatch)
     res = cache.warm_up()
     assert res["error"] is None
-    assert counts == {"load_model": 1, "predict": 2}  # the page's scenario and its sweep
+    # the page's scenario and its sweep
+    assert counts == {"load_model": 1, "load_green": 0, "predict": 2}
     at = run_app()
-    assert counts == {"load_model": 1, "predict": 2}, "the first session computed again"
+    assert counts == {"load_model": 1, "load_green": 0, "predict": 2}, \
+        "the first session computed again"
     assert doc(at)["source"] == "surrogate" and at.get("vega_lite_chart")
     assert doc(at)["scenario"]["soil"] == res["soil"]
     # what it shows is the page's own answer: the same scenario, computed afresh
