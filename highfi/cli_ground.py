@@ -118,6 +118,11 @@ def run_verify_superposition(args: argparse.Namespace) -> int:
     for c, v in res["max_rel_ppv_diff_per_component"].items():
         print(f"  {c:>3}: max relative PPV difference {100 * v:.3f} %")
     print(f"max_rel_ppv_diff = {res['max_rel_ppv_diff']:.4g}")
+    if args.spec != "production":
+        print("note: the small test mesh's margins are too short for the x component to be "
+              "translation invariant, so its x differs (docs/ground.md, section 10); y and z "
+              "are the check here. On the production mesh (--spec production, hours) every "
+              "component agrees to 5e-4 (docs/superposition_production.json).")
     return 0
 
 

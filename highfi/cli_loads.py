@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from highfi.errors import InputError, check_range
-from highfi.road import DEFAULTS, Hump, load_profile
+from highfi.road import DEFAULTS, Hump, check_watts_height_mm, load_profile
 from highfi.tyre import CONTACT_MODELS
 from highfi.vehicle import (
     DEFAULT_INTEGRATOR,
@@ -45,6 +45,12 @@ def add_scenario_arguments(p: argparse.ArgumentParser) -> None:
 
 def hump_from_args(args: argparse.Namespace) -> Hump:
     if args.profile_csv is not None:
+        given = [f for f, on in (("--shape", args.shape != "flat-top"),
+                                 ("--height-mm", args.height_mm is not None),
+                                 ("--length-m", args.length_m is not None)) if on]
+        if given:
+            raise InputError(f"{', '.join(given)} and --profile-csv: the tabulated profile is "
+                             "the whole hump; give one or the other")
         return load_profile(args.profile_csv)
     if args.shape not in DEFAULTS:
         raise InputError(
@@ -56,6 +62,7 @@ def hump_from_args(args: argparse.Namespace) -> Hump:
     length = l_default if args.length_m is None else args.length_m
     h_mm = check_range("--height-mm", h_mm, 1.0, 500.0, "mm")
     length = check_range("--length-m", length, 0.2, 30.0, "m")
+    check_watts_height_mm("--height-mm", args.shape, h_mm, length)
     return Hump(args.shape, h_mm / 1e3, length)
 
 

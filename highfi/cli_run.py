@@ -20,7 +20,26 @@ def scenario_from_args(args: argparse.Namespace):
     speed_kmh = check_range("--speed-kmh", args.speed_kmh, 1.8, 144.0, "km/h")
     check_range("--tyre-factor", args.tyre_factor, 0.1, 20.0, "(-)")
     return Scenario(hump_from_args(args), speed_kmh / 3.6, args.tyre_factor, args.vehicle,
-                    args.soil, args.contact)
+                    soil_id(args.soil), args.contact)
+
+
+def soil_id(value: str) -> str:
+    """A ``--soil`` value: a soil id, or a soil TOML file (its id)."""
+    if str(value).endswith(".toml"):
+        from highfi.soil import load_soil
+
+        return load_soil(Path(value)).id
+    return value
+
+
+def _check_out_file(flag: str, path: str | None) -> None:
+    """Refuse, before any work, an output file whose directory does not exist."""
+    if path:
+        parent = Path(path).parent
+        if not parent.is_dir():
+            from highfi.errors import InputError
+
+            raise InputError(f"{flag} = {path!r}: the directory {str(parent)!r} does not exist")
 
 
 def result_csv(result) -> str:
@@ -41,6 +60,9 @@ def run_run(args: argparse.Namespace) -> int:
     from highfi.plots import plot_histories, plot_indicators
 
     scenario = scenario_from_args(args)
+    for flag, path in (("--csv", args.csv), ("--plot", args.plot), ("--history-plot",
+                       args.history_plot if args.history is not None else None)):
+        _check_out_file(flag, path)
     hist = None if args.history is None else [args.history]
     progress = _tqdm_progress("direct FE run") if args.method == "direct" else None
     result = run(scenario, args.method, histories_at_m=hist, progress=progress,
@@ -72,7 +94,9 @@ def add_parser(sub) -> None:
                        description="Vehicle loads -> ground (Green's functions or direct FE)"
                        " -> 0.5 Hz high-pass -> PPV and KB_F,max at 2-24 m.")
     add_scenario_arguments(p)
-    p.add_argument("--soil", default="ducarne2017", help="soil id with stored Green's functions")
+    p.add_argument("--soil", default="ducarne2017",
+                   help="soil id with stored Green's functions, or its soil TOML file "
+                        "(default ducarne2017)")
     p.add_argument("--method", default="green", choices=("green", "direct"),
                    help="green (superposition, default) or direct (FE reference, slow)")
     p.add_argument("--spreading", default="cubic", choices=("cubic", "linear"),
@@ -97,6 +121,10 @@ def run_reproduce(args: argparse.Namespace) -> int:
     from highfi.reproduce import reproduce, write_report
 
     notes = Path(args.notes).read_text() if args.notes and Path(args.notes).is_file() else ""
+    if args.notes and args.doc and not notes:
+        print(f"highfi reproduce: note: --notes {args.notes!r} not found here; the report "
+              "will have no explanations of the differences (run at the repository's root, "
+              "or give --notes)", file=sys.stderr)
     data = reproduce(args.out, args.soil,
                      progress=lambda name: print(f"  {name}", file=sys.stderr))
     if args.doc:
@@ -113,9 +141,14 @@ def add_reproduce_parser(sub) -> None:
     p = sub.add_parser("reproduce", help="regenerate the seed paper's figures and findings",
                        description="Figs. 8-14 of the seed and its findings as measured "
                        "ratios, with the full solver (Green's-function path).")
-    p.add_argument("--out", default="docs/reproduction", help="figure directory")
-    p.add_argument("--doc", default="docs/reproduction.md", help="markdown report ('' = none)")
+    p.add_argument("--out", default="docs/reproduction",
+                   help="figure directory, relative to where it runs (default "
+                        "docs/reproduction: run it at the repository's root to update the "
+                        "shipped report)")
+    p.add_argument("--doc", default="docs/reproduction.md",
+                   help="markdown report ('' = none; default docs/reproduction.md)")
     p.add_argument("--notes", default="docs/reproduction_notes.md",
-                   help="markdown appended after the table (explanations of differences)")
+                   help="markdown appended after the table (explanations of differences; "
+                        "default docs/reproduction_notes.md)")
     p.add_argument("--soil", default="ducarne2017", help="soil id with Green's functions")
     p.set_defaults(func=run_reproduce)

@@ -164,6 +164,14 @@ class Hump:
         return float(np.max(np.abs(np.diff(self.z_table_m) / np.diff(self.x_table_m))))
 
 
+def check_watts_height_mm(name: str, shape: str, height_mm: float, length_m: float) -> None:
+    """At the edges (mm): a Watts arc must be lower than half its chord."""
+    if shape == "watts" and height_mm >= 500.0 * length_m:
+        raise InputError(f"{name} = {height_mm:g} mm is too large for a circular (Watts) hump "
+                         f"of length {length_m:g} m; allowed range (0, {500.0 * length_m:g}) mm "
+                         "(the arc cannot exceed a half circle)")
+
+
 def _check_table(x: np.ndarray, z: np.ndarray) -> None:
     if x.ndim != 1 or z.ndim != 1 or len(x) != len(z):
         raise InputError(

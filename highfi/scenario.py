@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from highfi.errors import InputError, check_choice, check_range
-from highfi.road import DEFAULTS, HEIGHT_RANGE_M, LENGTH_RANGE_M, Hump
+from highfi.road import DEFAULTS, HEIGHT_RANGE_M, LENGTH_RANGE_M, Hump, check_watts_height_mm
 from highfi.tyre import CONTACT_MODELS
 from highfi.vehicle import PRESETS, SPEED_RANGE_M_S, TYRE_FACTOR_RANGE
 
@@ -71,6 +71,7 @@ class Scenario:
         h_mm = check_range("height_mm", doc.get("height_mm", h_default * 1e3),
                            HEIGHT_RANGE_M[0] * 1e3, HEIGHT_RANGE_M[1] * 1e3, "mm")
         length = check_range("length_m", doc.get("length_m", l_default), *LENGTH_RANGE_M, "m")
+        check_watts_height_mm("height_mm", shape, h_mm, length)
         speed = check_range("speed_kmh", doc.get("speed_kmh", 30.0),
                             SPEED_RANGE_M_S[0] * 3.6, SPEED_RANGE_M_S[1] * 3.6, "km/h")
         tyre = check_range("tyre_factor", doc.get("tyre_factor", 1.0), *TYRE_FACTOR_RANGE, "(-)")

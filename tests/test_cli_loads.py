@@ -66,6 +66,10 @@ def test_point_contact_and_tyre_factor_flags(tmp_path):
         (["--contact", "magic"], ["--contact", "magic", "radial"]),
         (["--shape", "half-sine", "--length-m", "0.25"], ["contact length", "0.25"]),
         (["--speed-kmh", "fast"], ["--speed-kmh", "fast"]),
+        (["--shape", "watts", "--height-mm", "300", "--length-m", "0.5"],
+         ["--height-mm = 300 mm", "Watts", "allowed range (0, 250) mm"]),
+        (["--profile-csv", "x.csv", "--height-mm", "80"],
+         ["--height-mm and --profile-csv", "give one or the other"]),
     ],
 )
 def test_bad_input_exits_2_without_traceback(args, words):
@@ -92,6 +96,19 @@ def test_profile_files_that_are_not_utf8_csv_are_named(tmp_path):
     assert "excel.csv' is not UTF-8 text (byte 0xf6 at position 10)" in res.stderr
     res = run_cli("loads", "--profile-csv", str(tmp_path))
     assert res.returncode == 2 and "is a directory; give a CSV file" in res.stderr
+
+
+def test_run_refuses_a_plot_into_a_missing_directory_before_computing(tmp_path):
+    res = run_cli("run", "--plot", str(tmp_path / "no" / "p.png"))
+    assert res.returncode == 2 and "Traceback" not in res.stderr
+    assert "--plot" in res.stderr and "does not exist" in res.stderr
+
+
+def test_run_takes_a_soil_file_for_its_id(capsys):
+    assert main(["run", "--soil", "data/soils/example_site.toml", "--json"]) == 0
+    import json
+
+    assert json.loads(capsys.readouterr().out)["scenario"]["soil"] == "example-site"
 
 
 def test_tabulated_profile_runs(tmp_path):

@@ -267,6 +267,9 @@ def test_results_table_has_one_row_per_scenario_and_distance(gated):
      "line 2: speed_kmh = 'thirty' is not a number"),
     ("shape,height_mm,length_m,speed_kmh,tyre_factor\nflat-top,54,1.7,30,1\n"
      "watts,900,3.6,30,1\n", "line 3: height_mm = 900.*mm"),
+    ("shape,height_mm,length_m\nwatts,300,0.5\n",
+     r"line 2: height_mm = 300 mm is too large for a circular \(Watts\) hump of length 0.5 m; "
+     r"allowed range \(0, 250\) mm"),
     ("shape,height_mm,length_m,speed_kmh,tyre_factor\ncone,54,1.7,30,1\n", "line 2: shape"),
     ("shape,height_mm\nflat-top,54,1.7\n", "line 2: more values"),
     ("shape,height_mm,length_m,speed_kmh\nhalf-sine,100,5\n",
