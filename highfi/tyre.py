@@ -143,8 +143,11 @@ def _first_road_points(xc, zc, st, ct, R: float, road_z, z_max: float | None,  #
     z(xc + s sin t) sampled at ``n_samples`` points from where the ray passes the road's top
     (``z_max``) to R, then solved in the first interval where g changes sign (Illinois), to
     1e-13 m."""
-    s0 = np.zeros_like(xc) if z_max is None else np.clip((zc - z_max) / np.maximum(ct, 1e-9),
-                                                          0.0, R)
+    # from where the ray is 1 pm below the road's top: a ray that meets a flat top there is
+    # already below it at the first sample (its root within 1e-12 m of it), not just above
+    # it by a rounding error with the top's far end before the next sample
+    s0 = np.zeros_like(xc) if z_max is None else np.clip(
+        (zc - (z_max - 1e-12)) / np.maximum(ct, 1e-9), 0.0, R)
     frac = np.linspace(0.0, 1.0, n_samples)
     ss = s0[:, None] + (R - s0)[:, None] * frac                      # (m, n_samples)
     below = (zc[:, None] - ss * ct[:, None] - road_z(xc[:, None] + ss * st[:, None])) <= 0
@@ -227,15 +230,19 @@ def _force_residual_and_slope(x_c: np.ndarray, z_c: np.ndarray, radius_m: float,
 
 @functools.lru_cache(maxsize=PROFILE_CACHE_SIZE)
 def road_bounds(hump: Hump) -> RoadBounds:
-    """The hump's highest point and steepest slope, on a 0.1 mm grid over its extent (and
-    its table's nodes), the slope's kinks included."""
+    """The road's highest point and steepest slope: the hump on a 0.1 mm grid over its
+    extent (and its table's nodes), the slope's kinks included, and the flat road (z = 0)
+    around it, with the steps at a table's ends that do not come back to 0 (a kerb's).
+    Only an upper bound of the slope matters (it flags rays for the search)."""
     x0, x1 = hump.extent_m
     x = np.linspace(x0, x1, max(int((x1 - x0) / 1e-4), 2) + 1)
     if len(hump.x_table_m):
         x = np.union1d(x, hump.x_table_m)
+    x = np.concatenate([[x0 - 1e-4], x, [x1 + 1e-4]])   # the flat road on either side
+    z = hump.z(x)
     slope = max(float(np.max(np.abs(hump.slope(x)))), float(hump.max_slope),
-                float(np.max(np.abs(np.diff(hump.z(x)) / np.diff(x)))))
-    return RoadBounds(float(np.max(hump.z(x))), slope)
+                float(np.max(np.abs(np.diff(z) / np.diff(x)))))
+    return RoadBounds(max(float(np.max(z)), 0.0), slope)
 
 
 def _read_only(profile: EffectiveProfile) -> EffectiveProfile:

@@ -331,30 +331,32 @@ def _model(args, soil: str, how: str = "--soil"):
     return load_model(soil)
 
 
-def _list_soil(args, text: str, path) -> tuple[str, str]:
-    """The one soil a list of scenarios is answered for: ``--model``'s, ``--soil``, or the
-    one its soil column names (default ducarne2017), and where it comes from.
-    :class:`InputError` for a list whose soil column names another soil (the first such
-    line) or several."""
+def _list_soil(args, text: str, path, model=None) -> tuple[str, str]:
+    """The one soil a list of scenarios is answered for: ``model``'s (that of --model),
+    ``--soil``, or the one its soil column names (default ducarne2017), and where it comes
+    from. :class:`InputError` for a list whose soil column names another soil (at its
+    first such line) or several."""
     from surrogate.serve import csv_soils
 
     column = csv_soils(text) or []
-    if args.model is not None and not args.full_solver_only:
-        soil, how = _model(args, "").soil, "--model's soil"
+    if model is not None:
+        soil, how = model.soil, "--model's soil"
     elif args.soil is not None:
         soil, how = _soil_id(args.soil), "--soil"
     else:
-        named = sorted({v for v in column if v})
+        named = sorted({v for _, v in column if v})
         if len(named) > 1:
             raise InputError(f"{path}: its soil column names {', '.join(named)}; one soil "
                              "per list (split the file)")
         soil, how = ((named[0], f"{path}: its soil column") if named
                      else (DEFAULT_SOIL, "the default soil"))
-    for line, v in enumerate(column, start=2):
+    for line, v in column:
         if v and v != soil:
+            fix = ("a list of that soil needs that soil's model" if model is not None
+                   else f"give --soil {v} for a list of that soil")
             raise InputError(f"{path}, line {line}: soil = {v!r} in its soil column, but "
                              f"the list is answered for soil {soil!r} ({how}); one soil per "
-                             f"list (give --soil {v} for a list of that soil)")
+                             f"list ({fix})")
     return soil, how
 
 
@@ -392,8 +394,10 @@ def _predict_many(args) -> int:
         raise InputError("--full-solver-only uses no surrogate: leave out --model (the soil "
                          "is --soil)")
     text = read_text_file(args.scenarios_csv, "--scenarios-csv")
-    soil, how = _list_soil(args, text, args.scenarios_csv)
-    model = None if args.full_solver_only else _model(args, soil, how)
+    model = _model(args, "") if args.model is not None else None   # loaded once
+    soil, how = _list_soil(args, text, args.scenarios_csv, model)
+    if model is None and not args.full_solver_only:
+        model = _model(args, soil, how)
     scenarios = scenarios_from_csv_text(text, soil, name=str(args.scenarios_csv))
     checkpoint = None if out is None else out.with_name(out.name + ".partial.jsonl")
     t0 = time.perf_counter()

@@ -115,6 +115,11 @@ class ExpertsModel(SurrogateModel):
         self.interval_scale = scales.pop() if len(scales) == 1 else None   # None: per shape
         self.ensemble, self.correction = first.ensemble, first.correction
         self.gate = gate_of(meta, self.interval_level is not None)
+        # each shape's model applies its own limit (surrogate.dataset.STEEP_HUMPS_CHANGED);
+        # the whole is reported as the strictest
+        self.made_by = first.made_by
+        limits = [m.steep_limit for m in self.experts.values() if m.steep_limit is not None]
+        self.steep_limit = min(limits) if limits else None
 
     def __repr__(self) -> str:
         return (f"ExpertsModel(soil={self.soil!r}, members per shape="

@@ -30,6 +30,7 @@ The hot path avoids pandas and builds one batch for one forward pass (torch.infe
 from __future__ import annotations
 
 import contextlib
+import math
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -38,6 +39,7 @@ import numpy as np
 import torch
 
 from highfi.errors import InputError
+from highfi.road import FLAT_TOP_PLATEAU_FRACTION
 from highfi.scenario import Result, Scenario
 from surrogate import correct, domain
 from surrogate.gate import KEY as GATE_KEY
@@ -342,7 +344,7 @@ class SurrogateModel:
         shape_idx, cont = domain.scenario_inputs(scenarios)
         self._check_soil(scenarios)
         trained = np.array([s.vehicle == self.vehicle and s.contact == "radial"
-                            for s in scenarios])
+                            and _seed_plateau(s.hump) for s in scenarios])
         pred = self.predict_arrays(shape_idx, cont, vehicle_ok=trained)
         n = len(scenarios)
         val = pred.value_m_s.reshape(n, 2, N_C, N_D)
@@ -380,6 +382,9 @@ class SurrogateModel:
             why.append(f"vehicle = {scenario.vehicle!r}; trained for {self.vehicle!r}")
         if scenario.contact != "radial":
             why.append(f"contact = {scenario.contact!r}; trained for 'radial'")
+        if not _seed_plateau(scenario.hump):
+            why.append(f"plateau = {scenario.hump.plateau:g} m; trained for the seed's "
+                       f"plateau of {FLAT_TOP_PLATEAU_FRACTION:.3f} x the length")
         if self.steep_limit is not None:
             slope = float(domain.max_slopes(shape_idx, cont)[0])
             if slope > self.steep_limit:
@@ -391,6 +396,13 @@ class SurrogateModel:
             why.append(f"ensemble spread {spread:.3g} above the threshold "
                        f"{self.spread_threshold:.3g}")
         return why
+
+
+def _seed_plateau(hump) -> bool:
+    """A flat-top's plateau is the seed's fraction of its length (what the training set
+    varies; any other shape has none)."""
+    return hump.shape != "flat-top" or hump.plateau_m is None or math.isclose(
+        hump.plateau, hump.length_m * FLAT_TOP_PLATEAU_FRACTION, rel_tol=1e-9)
 
 
 def highfi_version() -> str:

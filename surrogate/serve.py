@@ -69,15 +69,15 @@ def read_text_file(path: str | Path, what: str) -> str:
                          "CSV UTF-8)") from None
 
 
-def csv_soils(text: str) -> list[str] | None:
-    """The values of the ``soil`` column of scenarios CSV text (stripped, row by row), or
-    None if it has no such column."""
+def csv_soils(text: str) -> list[tuple[int, str]] | None:
+    """(line, value) of the ``soil`` column of scenarios CSV text (stripped, row by row;
+    the line the row ends on), or None if it has no such column."""
     reader = csv.DictReader(io.StringIO(text.removeprefix("\ufeff")))
     header = [h.strip() for h in (reader.fieldnames or [])]
     if "soil" not in header:
         return None
     key = (reader.fieldnames or [])[header.index("soil")]
-    return [(row.get(key) or "").strip() for row in reader]
+    return [(reader.line_num, (row.get(key) or "").strip()) for row in reader]
 
 
 def scenarios_from_csv_text(text: str, soil: str | None = None, *, name: str = "CSV"
@@ -100,7 +100,8 @@ def scenarios_from_csv_text(text: str, soil: str | None = None, *, name: str = "
         raise InputError(f"{name}: unknown column(s) {', '.join(map(repr, unknown))}; "
                          f"allowed: {', '.join(allowed)}")
     scenarios = []
-    for line, row in enumerate(reader, start=2):
+    for row in reader:
+        line = reader.line_num   # the file's line the row ends on (blank lines counted)
         if None in row:
             raise InputError(f"{name}, line {line}: more values than the header's "
                              f"{len(header)} columns")

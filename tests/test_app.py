@@ -266,7 +266,8 @@ def test_validate_with_full_solver(data):
     ({"speed_kmh": -5.0}, "speed_kmh = -5 km/h is out of range; allowed range [1.8, 144] km/h"),
     ({"tyre_factor": 0.0}, "tyre_factor = 0 (-) is out of range"),
     ({"shape": "watts", "height_mm": 200.0, "length_m": 0.3},
-     "too large for a circular (Watts) hump of length 0.3 m; allowed range (0, 0.15) m"),
+     "height_mm = 200 mm is too large for a circular (Watts) hump of length 0.3 m; "
+     "allowed range (0, 150) mm"),
     ({"length_m": 0.0}, "length_m = 0 m is out of range; allowed range [0.2, 30] m"),
     ({"frequency_hz": 0.0}, "dominant frequency = 0 Hz is out of range; allowed range [1, 500] Hz"),
     ({"distance_m": 30.0}, "distance of interest = 30 m is out of range; allowed range [2, 24] m"),

@@ -105,8 +105,12 @@ def test_run_refuses_a_plot_into_a_missing_directory_before_computing(tmp_path):
 
 
 def test_run_takes_a_soil_file_for_its_id(capsys):
-    assert main(["run", "--soil", "data/soils/example_site.toml", "--json"]) == 0
     import json
+
+    from highfi.pipeline import data_dir
+
+    assert main(["run", "--soil", str(data_dir() / "soils" / "example_site.toml"),
+                 "--json"]) == 0
 
     assert json.loads(capsys.readouterr().out)["scenario"]["soil"] == "example-site"
 

@@ -160,6 +160,10 @@ def test_a_model_of_0_4_0_leaves_steep_humps_to_the_full_solver(model):
     (why,) = old.domain_report(steep)
     assert f"hump slope {steep.hump.max_slope:.2f} above 0.3" in why and "0.4.0" in why
     assert old.domain_report(gentle) == [] and model.domain_report(steep) == []
+    # a plateau other than the seed's fraction (not in the training set): outside, for any
+    plateau = Scenario(Hump("flat-top", 0.05, 1.5, plateau_m=1.4), 30 / 3.6, 1.0)
+    assert not model.predict([plateau])[0].in_domain
+    assert any("plateau = 1.4 m" in w for w in model.domain_report(plateau))
     # the same values, only the domain differs
     np.testing.assert_array_equal(old.predict_arrays(*domain.scenario_inputs([steep]))
                                   .value_m_s, model.predict_arrays(

@@ -14,7 +14,7 @@ import pytest
 import torch
 
 from highfi.errors import InputError
-from highfi.pipeline import run
+from highfi.pipeline import data_dir, run
 from highfi.scenario import Scenario
 from surrogate import load_model
 from surrogate.cli import main
@@ -272,6 +272,7 @@ def test_results_table_has_one_row_per_scenario_and_distance(gated):
      r"allowed range \(0, 250\) mm"),
     ("shape,height_mm,length_m,speed_kmh,tyre_factor\ncone,54,1.7,30,1\n", "line 2: shape"),
     ("shape,height_mm\nflat-top,54,1.7\n", "line 2: more values"),
+    ("shape,height_mm\n\nflat-top,54,1.7\n", "line 3: more values"),  # the file's line
     ("shape,height_mm,length_m,speed_kmh\nhalf-sine,100,5\n",
      "line 2: 3 values for the header's 4 columns; leave a cell empty"),
     ("shape,height_mm,length_m,speed_kmh,tyre_factor\n", "no scenarios"),
@@ -314,7 +315,7 @@ def test_a_list_is_answered_for_one_soil(tmp_path, capsys):
     rc, err = predict(["", "example-site"], "--soil", "ducarne2017")
     assert rc == 2 and ("line 3: soil = 'example-site' in its soil column, but the list is "
                         "answered for soil 'ducarne2017' (--soil)") in err
-    rc, err = predict(["example-site"], "--model", "data/models/ducarne2017")
+    rc, err = predict(["example-site"], "--model", str(data_dir() / "models" / "ducarne2017"))
     assert rc == 2 and "(--model's soil)" in err
     rc, err = predict(["nosuch"])
     assert rc == 2 and ("its soil column: soil 'nosuch' has no registered surrogate" in err
@@ -322,13 +323,14 @@ def test_a_list_is_answered_for_one_soil(tmp_path, capsys):
 
 
 def test_the_soil_of_one_prediction_is_an_id_or_a_soil_file(capsys):
-    assert main(["predict", "--soil", "data/soils/example_site.toml", "--json"]) == 0
+    assert main(["predict", "--soil", str(data_dir() / "soils" / "example_site.toml"),
+                 "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["scenario"]["soil"] == "example-site"
     assert main(["predict", "--soil", "nosuch"]) == 2
     assert ("--soil: soil 'nosuch' has no registered surrogate"
             in capsys.readouterr().err)
     assert main(["predict", "--soil", "example-site", "--model",
-                 "data/models/ducarne2017"]) == 2
+                 str(data_dir() / "models" / "ducarne2017")]) == 2
     assert "is the surrogate of soil 'ducarne2017'; give one of them" in capsys.readouterr().err
 
 

@@ -218,6 +218,21 @@ def test_gentle_humps_need_no_search_and_steep_ones_do():
     assert effective_profile(Hump("flat-top", 0.2, 1.0), R, D0, "radial").searched_rays > 0
 
 
+def test_the_ray_search_knows_the_flat_road_around_a_table():
+    """The road outside a table is 0: a dip's highest point is the road's 0, not the
+    table's -10 mm, and a table that ends at 0.1 m (a kerb) has a vertical step there,
+    which flags the rays for the search (review of session 33: without, a ray started its
+    search below the road, and the kerb's rays took the flat road past the step)."""
+    from highfi.tyre import road_bounds
+
+    dip = road_bounds(Hump.from_table([-1, -.9, .9, 1], [-.01, -.1, -.1, -.01]))
+    assert dip.z_max == 0.0 and dip.max_slope >= 0.09 / 0.1
+    kerb = road_bounds(Hump.from_table([0, .1, .5, .8], [0, .1, .1, .1]))
+    assert kerb.z_max == pytest.approx(0.1) and kerb.max_slope >= 0.1 / 1e-4 * 0.99
+    flat_top = road_bounds(Hump("flat-top", 0.2, 1.0))
+    assert flat_top.max_slope == pytest.approx(Hump("flat-top", 0.2, 1.0).max_slope, rel=1e-6)
+
+
 def test_stiffer_tyre_envelops_less():
     hump = Hump.default("flat-top")
     soft = effective_profile(hump, R, D0, "radial")
