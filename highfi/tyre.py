@@ -136,7 +136,7 @@ def _ray_lengths(x_c, z_c, radius_m: float, road_z, n_iter: int, max_angle_rad: 
     return s, xc + s * st, n_searched
 
 
-def _first_road_points(xc, zc, st, ct, R: float, road_z, z_max: float | None,  # noqa: C901
+def _first_road_points(xc, zc, st, ct, R: float, road_z, z_max: float | None,
                        n_samples: int = RAY_SAMPLES) -> np.ndarray:
     """For rays (xc, zc, sin t, cos t), each of shape (m,): the smallest s in [0, R] at
     which the ray's point is at or below the road (R if none): g(s) = zc - s cos t -

@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 
 from highfi.cli import Parser, run_command
+from highfi.cli_run import soil_id
 from highfi.errors import InputError, check_range
 
 RUNNERS = ("highfi", "highfi-foh", "highfi-dop853", "toy")
@@ -257,7 +258,7 @@ def cmd_predict(args) -> int:
 
     speed_kmh = check_range("--speed-kmh", args.speed_kmh, 1.8, 144.0, "km/h")
     tyre = check_range("--tyre-factor", args.tyre_factor, 0.1, 20.0, "(-)")
-    model = _model(args, _soil_id(args.soil or DEFAULT_SOIL))
+    model = _model(args, soil_id(args.soil or DEFAULT_SOIL))
     scenario = Scenario(hump_from_args(args), speed_kmh / 3.6, tyre, vehicle=args.vehicle,
                         soil=model.soil, contact=args.contact)
     results, pred = model.predict_with_arrays([scenario])
@@ -300,15 +301,6 @@ def cmd_predict(args) -> int:
 DEFAULT_SOIL = "ducarne2017"
 
 
-def _soil_id(value: str) -> str:
-    """A ``--soil`` value: a soil id, or a soil TOML file (its id)."""
-    if str(value).endswith(".toml"):
-        from highfi.soil import load_soil
-
-        return load_soil(Path(value)).id
-    return value
-
-
 def _model(args, soil: str, how: str = "--soil"):
     """``--model``, or the registered surrogate of ``soil`` (named by ``how``);
     :class:`InputError` naming it and the registered soils if there is none."""
@@ -317,7 +309,7 @@ def _model(args, soil: str, how: str = "--soil"):
 
     if args.model is not None:
         model = load_model(args.model)
-        if args.soil is not None and _soil_id(args.soil) != model.soil:
+        if args.soil is not None and soil_id(args.soil) != model.soil:
             raise InputError(f"--soil = {args.soil!r}, but --model {str(args.model)!r} is the "
                              f"surrogate of soil {model.soil!r}; give one of them")
         return model
@@ -342,7 +334,7 @@ def _list_soil(args, text: str, path, model=None) -> tuple[str, str]:
     if model is not None:
         soil, how = model.soil, "--model's soil"
     elif args.soil is not None:
-        soil, how = _soil_id(args.soil), "--soil"
+        soil, how = soil_id(args.soil), "--soil"
     else:
         named = sorted({v for _, v in column if v})
         if len(named) > 1:
